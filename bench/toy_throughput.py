@@ -9,7 +9,9 @@ and reports its matmul GFLOP/s (grid pass + buffer forward/backward, counted by
 ``torch.bmm`` alone on the grid pass's dominant shape, ``[2000, 50] x [50, 50]`` per
 network, batched over as many networks as the sweep slice holds, with the same number of
 threads (``--threads`` x ``--workers``). Both run ``--repeats`` times, interleaved; the
-median is reported.
+median is reported. With one worker, a one-iteration run first compiles TQC's sorting
+network (:mod:`tqc_rl.toy.sorting`), so the figures are steady-state; each worker process
+of ``--workers > 1`` compiles it once, inside the timed runs.
 """
 
 from __future__ import annotations
@@ -52,6 +54,8 @@ def main() -> None:
     seeds = list(range(args.seeds))
     n_networks = args.seeds * sum(config.n_nets for config in configs)
     sweep, reference = [], []
+    torch.set_num_threads(args.threads)
+    train(configs, seeds, setup=ToySetup(iterations=1))  # compiles the sorting network
     for _ in range(args.repeats):
         torch.set_num_threads(args.threads * args.workers)
         reference.append(bmm_gflops(n_networks, setup))

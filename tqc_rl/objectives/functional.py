@@ -61,17 +61,38 @@ def quantile_huber_loss(
             "quantiles [..., N, M] and targets [..., K] must share their batch shape; got "
             f"quantiles {tuple(quantiles.shape)} and targets {tuple(targets.shape)}"
         )
-    delta = targets.detach()[..., None, None, :] - quantiles[..., :, :, None]  # [..., N, M, K]
-    abs_delta = delta.abs()
-    huber = torch.where(abs_delta <= kappa, 0.5 * delta.square(), kappa * (abs_delta - 0.5 * kappa))
-    tau = quantile_fractions(quantiles.shape[-1], device=quantiles.device, dtype=quantiles.dtype)
-    weight = (tau[:, None] - (delta.detach() < 0).to(quantiles.dtype)).abs()
-    per_element = (weight * huber).mean(dim=(-3, -2, -1))  # [...]
+    per_element = _QuantileHuberMean.apply(quantiles, targets.detach(), kappa)  # [...]
     if reduction == "none":
         return per_element
     if reduction == "sum":
         return per_element.sum()
     return per_element.mean()
+
+
+class _QuantileHuberMean(torch.autograd.Function):
+    """Mean over ``N, M, K`` of ``rho``, with the gradient written out.
+
+    ``c = clamp(delta, -kappa, kappa)`` is the Huber derivative, so ``L_kappa(delta) =
+    c (delta - c / 2)`` and ``d rho / d quantile = -|tau - 1{delta < 0}| c``: the backward
+    needs only that weighted derivative summed over ``K`` (``[..., N, M]``), not the
+    several ``[..., N, M, K]`` intermediates autograd would keep.
+    """
+
+    @staticmethod
+    def forward(ctx, quantiles: Tensor, targets: Tensor, kappa: float) -> Tensor:
+        delta = targets[..., None, None, :] - quantiles[..., :, :, None]  # [..., N, M, K]
+        clipped = delta.clamp(-kappa, kappa)
+        tau = quantile_fractions(quantiles.shape[-1], device=delta.device, dtype=delta.dtype)
+        slope = torch.where(delta < 0, 1.0 - tau[:, None], tau[:, None]).mul_(clipped)
+        count = delta.shape[-3] * delta.shape[-2] * delta.shape[-1]
+        ctx.save_for_backward(slope.sum(dim=-1))
+        ctx.count = count
+        return (slope * delta.sub_(clipped, alpha=0.5)).mean(dim=(-3, -2, -1))
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, None, None]:
+        (slope_sum,) = ctx.saved_tensors  # [..., N, M]
+        return slope_sum * grad[..., None, None].neg() / ctx.count, None, None
 
 
 def _check_drop(n_atoms: int, drop_per_net: int) -> None:

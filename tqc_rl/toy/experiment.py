@@ -21,8 +21,11 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from tqc_rl.objectives.functional import quantile_huber_loss, truncate_atoms
+from tqc_rl.objectives.functional import quantile_huber_loss
 from tqc_rl.toy.mdp import ToyMDP
+from tqc_rl.toy.sorting import SortMode, column_sort, torch_sort
+
+ColumnSort = Callable[[Tensor], Tensor]
 
 METHODS = ("avg", "min", "tqc")
 
@@ -73,21 +76,25 @@ class MethodConfig:
         name, value = self.parameter
         return f"{self.method.upper()} {name}={value}"
 
-    def critic_atoms(self, outputs: Tensor) -> Tensor:
+    def critic_atoms(self, outputs: Tensor, sort_columns: ColumnSort = torch_sort) -> Tensor:
         """The atoms whose mean is the policy objective ``Qhat`` (Table 1 of the paper).
 
         Args:
-            outputs: network outputs, shape ``[..., N, M]``.
+            outputs: network outputs, shape ``[S, N, M, G]`` (``G`` actions per seed).
+            sort_columns: sorts ``[n, L]`` along dim 0 (see :mod:`tqc_rl.toy.sorting`).
 
         Returns:
-            ``[..., 1]`` for AVG (mean over nets) and MIN (min over nets); for TQC the
-            ``N * (M - d)`` kept atoms, ``[..., N * (M - d)]``.
+            ``[1, S, G]`` for AVG (mean over nets) and MIN (min over nets); for TQC the
+            ``K = N * (M - d)`` kept pooled atoms in ascending order, ``[K, S, G]``.
         """
         if self.method == "avg":
-            return outputs.mean(dim=-2)
+            return outputs.mean(dim=1).movedim(1, 0)
         if self.method == "min":
-            return outputs.amin(dim=-2)
-        return truncate_atoms(outputs, self.drop_per_net)
+            return outputs.amin(dim=1).movedim(1, 0)
+        n_seeds, n_nets, n_atoms, n_actions = outputs.shape
+        pooled = outputs.permute(1, 2, 0, 3).reshape(n_nets * n_atoms, n_seeds * n_actions)
+        n_kept = n_nets * (n_atoms - self.drop_per_net)
+        return sort_columns(pooled)[:n_kept].view(n_kept, n_seeds, n_actions)
 
     def loss(self, predictions: Tensor, targets: Tensor, *, kappa: float) -> Tensor:
         """Per-seed critic loss: MSE for AVG/MIN, quantile Huber for TQC.
@@ -247,6 +254,7 @@ class ToyEnsemble(nn.Module):
         self.biases = nn.ParameterList(
             nn.Parameter(torch.zeros(n_members, w_out, 1, device=device)) for _, w_out in pairs
         )
+        self._grid_cache: tuple[Tensor, Tensor, list[Tensor]] | None = None
 
     def forward(self, actions: Tensor, members: slice = slice(None)) -> Tensor:
         """Outputs of ``members`` on the actions ``[B]``, shape ``[n_selected, M, B]``."""
@@ -261,13 +269,45 @@ class ToyEnsemble(nn.Module):
         """:meth:`forward` of all members, ``member_chunk`` at a time, without gradient.
 
         Chunking keeps each ``[chunk, hidden, G]`` activation in cache on a CPU; on a GPU
-        pass ``member_chunk >= n_members`` to run it in one go. Returns ``[n, M, G]``.
+        pass ``member_chunk >= n_members`` to run it in one go. Every layer is one ``bmm``
+        of ``[weight | bias]`` ``[chunk, out, in + 1]`` with the activation and a row of
+        ones, ``[chunk, in + 1, G]``, written into buffers that persist between calls (a
+        fresh buffer of this size costs a page fault per 4 KiB on a CPU). Returns
+        ``[n, M, G]``, overwritten by the next call.
         """
-        out = actions.new_empty(self.n_members, self.n_outputs, actions.shape[0])
-        for start in range(0, self.n_members, member_chunk):
-            rows = slice(start, start + member_chunk)
-            out[rows] = self(actions, rows)
+        out, inputs, hidden = self._grid_buffers(actions, min(member_chunk, self.n_members))
+        chunk = inputs.shape[0]
+        for start in range(0, self.n_members, chunk):
+            rows = slice(start, min(start + chunk, self.n_members))
+            size = rows.stop - rows.start
+            activation = inputs[:size]
+            for weight, bias, result in zip(self.weights, self.biases, [*hidden, out], strict=True):
+                folded = torch.cat([weight[rows], bias[rows]], dim=-1)  # [size, out, in + 1]
+                if result is out:
+                    torch.bmm(folded, activation, out=out[rows])
+                else:
+                    torch.bmm(folded, activation, out=result[:size, :-1])
+                    activation = result[:size].relu_()  # the row of ones stays 1
         return out
+
+    def _grid_buffers(self, actions: Tensor, chunk: int) -> tuple[Tensor, Tensor, list[Tensor]]:
+        """``(out [n, M, G], [actions; 1] [chunk, 2, G], hidden [chunk, H_l + 1, G])``."""
+        cached = self._grid_cache
+        if (
+            cached is None
+            or cached[1].shape[0] != chunk
+            or cached[1].shape[2] != actions.shape[0]
+            or not torch.equal(cached[1][0, 0], actions)
+        ):
+            n_actions = actions.shape[0]
+            inputs = torch.stack([actions, torch.ones_like(actions)]).repeat(chunk, 1, 1)
+            hidden = [
+                actions.new_ones(chunk, weight.shape[1] + 1, n_actions)
+                for weight in self.weights[:-1]
+            ]
+            out = actions.new_empty(self.n_members, self.n_outputs, n_actions)
+            self._grid_cache = (out, inputs, hidden)
+        return self._grid_cache
 
 
 def default_member_chunk(device: torch.device, grid_size: int, width: int) -> int:
@@ -309,12 +349,12 @@ class _Group:
                         weight[rows].copy_(init_weight)
                         bias[rows].copy_(init_bias)
 
-    def grid_atoms(self, grid: Tensor, member_chunk: int) -> list[Tensor]:
-        """Per configuration, the critic atoms on the grid, ``[S, G, K]``."""
+    def grid_atoms(self, grid: Tensor, member_chunk: int, sort_columns: ColumnSort) -> list[Tensor]:
+        """Per configuration, the critic atoms on the grid, ``[K, S, G]``."""
         outputs = self.ensemble.grid_outputs(grid, member_chunk)
         outputs = outputs.view(self.n_seeds, self.per_seed, *outputs.shape[1:])  # [S, T, M, G]
         return [
-            config.critic_atoms(outputs[:, members].permute(0, 3, 1, 2))
+            config.critic_atoms(outputs[:, members], sort_columns)
             for config, members in zip(self.configs, self.members, strict=True)
         ]
 
@@ -342,6 +382,7 @@ def train(
     setup: ToySetup | None = None,
     device: torch.device | str = "cpu",
     member_chunk: int | None = None,
+    atom_sort: SortMode = "auto",
     log: Callable[[str], None] | None = None,
 ) -> ToyRun:
     """Train every configuration on every seed, vectorized, and return the final ``Qhat``.
@@ -361,6 +402,9 @@ def train(
         device: where to train.
         member_chunk: members per chunk of the grid pass (default
             :func:`default_member_chunk`).
+        atom_sort: how TQC sorts the pooled atoms of every grid action:
+            :func:`tqc_rl.toy.sorting.column_sort`'s ``"auto"`` (a compiled sorting network
+            on a CPU), ``"network"`` or ``"torch"``; all three give the same numbers.
         log: called with a progress line per group.
     """
     mdp = mdp or ToyMDP()
@@ -375,6 +419,7 @@ def train(
         member_chunk = default_member_chunk(device, setup.grid_size, max(setup.num_cells))
     elif member_chunk < 1:
         raise ValueError(f"member_chunk must be >= 1, got {member_chunk}")
+    sort_columns = column_sort(atom_sort, device)
     grid = torch.linspace(-1.0, 1.0, setup.grid_size, device=device)
     buffer_actions = torch.linspace(-1.0, 1.0, setup.buffer_size, device=device)
     rewards = buffer_rewards(mdp, buffer_actions, seeds)  # [S, B]
@@ -383,12 +428,12 @@ def train(
     start = time.perf_counter()
     for n_atoms in dict.fromkeys(config.n_atoms for config in configs):
         group = _Group([c for c in configs if c.n_atoms == n_atoms], seeds, setup, device)
-        optimizer = torch.optim.Adam(group.ensemble.parameters(), lr=setup.lr)
+        optimizer = torch.optim.Adam(group.ensemble.parameters(), lr=setup.lr, fused=True)
         group_start = time.perf_counter()
         for _ in range(setup.iterations):
             target_atoms = [
-                atoms[seed_index, atoms.mean(-1).argmax(-1)]  # [S, K] at pi
-                for atoms in group.grid_atoms(grid, member_chunk)
+                atoms[:, seed_index, atoms.mean(0).argmax(-1)].T  # [S, K] at pi
+                for atoms in group.grid_atoms(grid, member_chunk, sort_columns)
             ]
             predictions = group.ensemble(buffer_actions)  # [S * T, M, B]
             predictions = predictions.view(len(seeds), group.per_seed, *predictions.shape[1:])
@@ -406,8 +451,9 @@ def train(
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-        for config, atoms in zip(group.configs, group.grid_atoms(grid, member_chunk), strict=True):
-            objectives[config] = atoms.mean(-1)
+        final_atoms = group.grid_atoms(grid, member_chunk, sort_columns)
+        for config, atoms in zip(group.configs, final_atoms, strict=True):
+            objectives[config] = atoms.mean(0)
         if log is not None:
             log(
                 f"{len(group.configs)} configs x {len(seeds)} seeds "
@@ -455,7 +501,7 @@ def train_parallel(
         threads_per_worker: torch threads in each process.
         log: called with a line per finished job.
         options: the keyword arguments of :func:`train` (``mdp``, ``setup``, ``device``,
-            ``member_chunk``).
+            ``member_chunk``, ``atom_sort``).
     """
     if workers < 1 or threads_per_worker < 1:
         raise ValueError(
