@@ -6,7 +6,14 @@ batch from its own replay buffer filled with the same random transitions, then r
 full update (loss, backward, optimizer, target update). Contenders are interleaved round by
 round and the median over rounds is reported, so machine noise hits all of them alike.
 
-    python -m bench.update_speed [--rounds 7] [--updates 10] [--json]
+    python -m bench.update_speed [--rounds 7] [--updates 10] [--json] [--bf16] [--floor]
+
+``--bf16`` adds tqc_rl with the opt-in bf16 hidden layers (``hidden_dtype``). ``--floor``
+adds the matmuls an exact update cannot avoid, timed alone: the two 512x512 layers of the
+5 critics run forward on the batch, on the next batch (target) and on the actor's actions,
+backward to their weights once (critic loss) and backward to their inputs twice (critic
+loss, actor loss): 12 ``[5, 256, 512] x [5, 512, 512]`` products, about 8.05 GFLOP. Its
+updates/s bound any fp32 implementation of this update from above.
 """
 
 from __future__ import annotations
@@ -62,7 +69,9 @@ def torchrl_buffer(data: dict[str, np.ndarray]):
     return buffer
 
 
-def make_tqc_rl(data, *, compile: bool) -> Callable[[], None]:
+def make_tqc_rl(
+    data, *, compile: bool, hidden_dtype: torch.dtype | None = None
+) -> Callable[[], None]:
     from torchrl.data import Bounded
 
     from tqc_rl import TQCLoss, make_actor, make_critic
@@ -71,13 +80,37 @@ def make_tqc_rl(data, *, compile: bool) -> Callable[[], None]:
     spec = Bounded(-1.0, 1.0, (ACT_DIM,))
     actor = make_actor(OBS_DIM, spec, num_cells=ACTOR_CELLS)
     critic = make_critic(
-        OBS_DIM, ACT_DIM, n_critics=N_CRITICS, n_quantiles=N_QUANTILES, num_cells=CRITIC_CELLS
+        OBS_DIM,
+        ACT_DIM,
+        n_critics=N_CRITICS,
+        n_quantiles=N_QUANTILES,
+        num_cells=CRITIC_CELLS,
+        hidden_dtype=hidden_dtype,
     )
     loss = TQCLoss(actor, critic, top_quantiles_to_drop_per_net=DROP)
     loss.make_value_estimator(gamma=0.99)
     updater = Updater(loss, compile=compile)
     buffer = torchrl_buffer(data)
     return lambda: updater.step(buffer.sample())
+
+
+def make_matmul_floor() -> Callable[[], None]:
+    """The 12 big products of one exact update (see the module docstring), nothing else."""
+    width = CRITIC_CELLS[1]
+    generator = torch.Generator().manual_seed(0)
+    x = torch.randn(N_CRITICS, BATCH, width, generator=generator)
+    weight = torch.randn(N_CRITICS, width, width, generator=generator)
+    bias = torch.randn(N_CRITICS, 1, width, generator=generator)
+
+    def step() -> None:
+        for _ in range(6):  # forward: 2 layers x (batch, next batch, actor's actions)
+            torch.baddbmm(bias, x, weight)
+        for _ in range(2):  # weight gradients of the critic loss
+            torch.bmm(x.transpose(1, 2), x)
+        for _ in range(4):  # input gradients: critic loss and actor loss, 2 layers each
+            torch.bmm(x, weight.transpose(1, 2))
+
+    return step
 
 
 def make_torchrl(data) -> Callable[[], None]:
@@ -172,6 +205,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--updates", type=int, default=10, help="updates per round")
     parser.add_argument("--json", action="store_true", help="print updates/s as JSON")
     parser.add_argument("--no-eager", action="store_true", help="skip the tqc_rl eager row")
+    parser.add_argument("--bf16", action="store_true", help="add tqc_rl with bf16 hidden layers")
+    parser.add_argument("--floor", action="store_true", help="add the exact update's matmuls")
     args = parser.parse_args(argv)
     if args.rounds < 1 or args.updates < 1:
         parser.error("--rounds and --updates must be >= 1")
@@ -186,6 +221,10 @@ def main(argv: list[str] | None = None) -> None:
     }
     if not args.no_eager:
         contenders["tqc_rl_eager"] = make_tqc_rl(data, compile=False)
+    if args.bf16:
+        contenders["tqc_rl_bf16"] = make_tqc_rl(data, compile=True, hidden_dtype=torch.bfloat16)
+    if args.floor:
+        contenders["matmul_floor"] = make_matmul_floor()
     for name, step in contenders.items():  # warm-up (compilation for tqc_rl)
         for _ in range(3 if name != "sb3_contrib" else 1):
             step()

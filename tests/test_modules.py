@@ -73,6 +73,30 @@ def test_members_are_initialised_independently_like_nn_linear():
     assert not torch.equal(first[0], first[1])
 
 
+def test_bf16_hidden_layers_keep_fp32_parameters_output_and_gradients():
+    torch.manual_seed(0)
+    exact = QuantileCriticEnsemble(14, n_critics=3, n_quantiles=25, num_cells=(64, 64))
+    fast = QuantileCriticEnsemble(
+        14, n_critics=3, n_quantiles=25, num_cells=(64, 64), hidden_dtype=torch.bfloat16
+    )
+    fast.load_state_dict(exact.state_dict())
+    x = torch.randn(32, 14)
+    ours, reference = fast(x), exact(x)
+    assert ours.dtype == torch.float32 and not torch.equal(ours, reference)
+    # bf16 keeps 8 significant bits: relative error of a few 1e-3 per hidden layer
+    assert (ours - reference).abs().max() < 0.02 * reference.abs().max()
+    ours.square().sum().backward()
+    reference.square().sum().backward()
+    for layer, exact_layer in zip(fast.layers, exact.layers):
+        assert layer.weight.grad.dtype == torch.float32
+        cosine = nn.functional.cosine_similarity(
+            layer.weight.grad.flatten(), exact_layer.weight.grad.flatten(), dim=0
+        )
+        assert cosine > 0.99
+    with pytest.raises(ValueError, match="hidden_dtype must be one of"):
+        QuantileCriticEnsemble(14, hidden_dtype=torch.float16)
+
+
 def test_critic_bad_input():
     with pytest.raises(ValueError, match="n_critics"):
         make_critic(3, 1, n_critics=0)

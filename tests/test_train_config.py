@@ -72,6 +72,7 @@ def test_bad_overrides_are_named(override: str, message: str) -> None:
         ("logging.backend=foo", "logging.backend must be one of csv"),
         ("networks.critic_cells=0,3", "networks.critic_cells entries"),
         ("device=gpu0", "device must be a torch device"),
+        ("networks.critic_hidden_dtype=fp16", "critic_hidden_dtype must be one of float32, bf"),
     ],
 )
 def test_invalid_values_are_rejected(override: str, message: str) -> None:

@@ -4,6 +4,7 @@ recipe files match the registry; plot and eval."""
 from __future__ import annotations
 
 import json
+import math
 import re
 import subprocess
 import sys
@@ -149,3 +150,13 @@ def test_config_file_is_the_resolved_config(smoke_runs: dict[str, Path]) -> None
     saved = json.loads((smoke_runs["ant"] / CONFIG_FILE).read_text())
     assert saved["total_steps"] == 100 and saved["env"]["id"] == "Ant-v5"
     assert saved["networks"]["critic_cells"] == [8]
+
+
+def test_bf16_hidden_layers_train_and_are_saved_in_the_config(tmp_path) -> None:
+    argv = ["train", "quick", *SMOKE, "networks.critic_hidden_dtype=bfloat16"]
+    assert main([*argv, f"logging.root={tmp_path}"]) == 0
+    (run_dir,) = (tmp_path / "quick").iterdir()
+    config = json.loads((run_dir / CONFIG_FILE).read_text())
+    assert config["networks"]["critic_hidden_dtype"] == "bfloat16"
+    summary = json.loads((run_dir / SUMMARY_FILE).read_text())
+    assert summary["env_steps"] == 100 and math.isfinite(summary["final_score"])

@@ -13,6 +13,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+HIDDEN_DTYPES = (None, torch.bfloat16)
 
 
 def _check_positive(name: str, value: int) -> None:
@@ -29,6 +30,10 @@ class EnsembleLinear(nn.Module):
     Shape:
         ``[N, B, in] -> [N, B, out]`` (one ``baddbmm``), or a shared input
         ``[B, in] -> [N, B, out]`` (one ``[B, in] @ [in, N * out]`` matmul).
+
+    ``forward(x, compute_dtype)`` casts the input and the parameters to ``compute_dtype``
+    for the matmul (the output has that dtype; gradients reach the parameters in theirs);
+    by default it computes in the parameters' dtype.
     """
 
     def __init__(
@@ -52,11 +57,15 @@ class EnsembleLinear(nn.Module):
         nn.init.uniform_(self.weight, -bound, bound)
         nn.init.uniform_(self.bias, -bound, bound)
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, compute_dtype: torch.dtype | None = None) -> Tensor:
+        weight, bias = self.weight, self.bias
+        if compute_dtype is not None and compute_dtype != weight.dtype:
+            weight, bias = weight.to(compute_dtype), bias.to(compute_dtype)
+        x = x.to(weight.dtype)
         if x.ndim == 2:  # shared input
-            flat = x @ self.weight.transpose(0, 1).reshape(self.in_features, -1)
-            return flat.view(x.shape[0], self.n_members, -1).transpose(0, 1) + self.bias
-        return torch.baddbmm(self.bias, x, self.weight)
+            flat = x @ weight.transpose(0, 1).reshape(self.in_features, -1)
+            return flat.view(x.shape[0], self.n_members, -1).transpose(0, 1) + bias
+        return torch.baddbmm(bias, x, weight)
 
     @torch.no_grad()
     def load_member(self, index: int, linear: nn.Linear) -> None:
@@ -83,6 +92,10 @@ class QuantileCriticEnsemble(nn.Module):
         n_quantiles: atoms per critic ``M >= 1`` (``1`` gives a plain Q ensemble).
         num_cells: hidden widths.
         activation: activation class, instantiated once.
+        hidden_dtype: opt-in lower precision for the hidden layers' matmuls, ``None``
+            (the parameters' dtype) or ``torch.bfloat16``. Parameters, gradients, the last
+            layer and the output stay in the parameters' dtype; see docs/training.md for
+            its speed and its effect on learning.
 
     Shape:
         ``forward(*inputs)``: inputs ``[*batch, d_i]`` are concatenated on the last
@@ -97,10 +110,13 @@ class QuantileCriticEnsemble(nn.Module):
         n_quantiles: int = 25,
         num_cells: Sequence[int] = (512, 512, 512),
         activation: type[nn.Module] = nn.ReLU,
+        hidden_dtype: torch.dtype | None = None,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__()
+        if hidden_dtype not in HIDDEN_DTYPES:
+            raise ValueError(f"hidden_dtype must be one of {HIDDEN_DTYPES}, got {hidden_dtype!r}")
         _check_positive("in_features", in_features)
         _check_positive("n_critics", n_critics)
         _check_positive("n_quantiles", n_quantiles)
@@ -116,6 +132,7 @@ class QuantileCriticEnsemble(nn.Module):
             for w_in, w_out in zip(widths[:-1], widths[1:])
         )
         self.activation = activation()
+        self.hidden_dtype = hidden_dtype
 
     def forward(self, *inputs: Tensor) -> Tensor:
         x = torch.cat(inputs, dim=-1) if len(inputs) > 1 else inputs[0]
@@ -125,9 +142,11 @@ class QuantileCriticEnsemble(nn.Module):
                 f"shape {tuple(x.shape)}"
             )
         batch_shape = x.shape[:-1]
-        h = self.layers[0](x.reshape(-1, self.in_features))  # [N, B, out]
-        for layer in self.layers[1:]:
-            h = layer(self.activation(h))
+        *hidden, last = self.layers
+        h = x.reshape(-1, self.in_features)
+        for index, layer in enumerate(hidden):
+            h = layer(self.activation(h) if index else h, self.hidden_dtype)  # [N, B, out]
+        h = last(self.activation(h) if hidden else h)
         return h.transpose(0, 1).reshape(*batch_shape, self.n_critics, self.n_quantiles)
 
     def load_member(self, index: int, linears: Sequence[nn.Linear]) -> None:
@@ -141,6 +160,7 @@ class QuantileCriticEnsemble(nn.Module):
         return (
             f"in_features={self.in_features}, n_critics={self.n_critics}, "
             f"n_quantiles={self.n_quantiles}, num_cells={self.num_cells}"
+            + ("" if self.hidden_dtype is None else f", hidden_dtype={self.hidden_dtype}")
         )
 
 
@@ -154,12 +174,14 @@ def make_critic(
     activation: type[nn.Module] = nn.ReLU,
     in_keys: Sequence[str] = ("observation", "action"),
     out_key: str = "state_action_value",
+    hidden_dtype: torch.dtype | None = None,
     device: torch.device | str | None = None,
 ) -> TensorDictModule:
     """A :class:`QuantileCriticEnsemble` as a ``TensorDictModule``.
 
     Reads ``in_keys`` (concatenated, ``observation_dim + action_dim`` features in total)
     and writes ``out_key`` with shape ``[*batch, n_critics, n_quantiles]``.
+    ``hidden_dtype=torch.bfloat16`` is the opt-in bf16 path of the hidden layers.
     """
     _check_positive("observation_dim", observation_dim)
     _check_positive("action_dim", action_dim)
@@ -169,6 +191,7 @@ def make_critic(
         n_quantiles=n_quantiles,
         num_cells=num_cells,
         activation=activation,
+        hidden_dtype=hidden_dtype,
         device=device,
     )
     return TensorDictModule(ensemble, in_keys=list(in_keys), out_keys=[out_key])

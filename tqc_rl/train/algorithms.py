@@ -17,7 +17,7 @@ from torchrl.data import TensorSpec
 
 from tqc_rl.modules import make_actor, make_critic
 from tqc_rl.objectives import TQCLoss
-from tqc_rl.train.config import TrainConfig
+from tqc_rl.train.config import CRITIC_HIDDEN_DTYPES, TrainConfig
 from tqc_rl.update import Updater
 from tqc_rl.variants import build_variant, make_collection_policy, parse_variant
 
@@ -83,6 +83,7 @@ def build_tqc(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
         n_critics=nets.n_critics,
         n_quantiles=nets.n_quantiles,
         num_cells=nets.critic_cells,
+        hidden_dtype=CRITIC_HIDDEN_DTYPES[nets.critic_hidden_dtype],
         device=device,
     )
     loss_config = config.loss

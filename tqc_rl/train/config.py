@@ -32,6 +32,9 @@ class NetworkConfig:
     critic_cells: tuple[int, ...] = (512, 512, 512)
     n_critics: int = 5
     n_quantiles: int = 25
+    # "bfloat16": the critic's hidden matmuls in bf16 (opt-in, algorithm=tqc); its speed and
+    # its effect on learning are in docs/training.md
+    critic_hidden_dtype: str = "float32"
 
 
 @dataclass
@@ -248,6 +251,9 @@ def copy_config(config: TrainConfig) -> TrainConfig:
     return config_from_dict(config_to_dict(config))
 
 
+CRITIC_HIDDEN_DTYPES = {"float32": None, "bfloat16": torch.bfloat16}
+
+
 def validate_config(config: TrainConfig) -> None:
     """Check value ranges and cross-field constraints; raise ``ValueError`` naming the key.
 
@@ -276,6 +282,11 @@ def validate_config(config: TrainConfig) -> None:
                        ("networks.critic_cells", config.networks.critic_cells)):  # fmt: skip
         if any(width < 1 for width in cells):
             raise ValueError(f"{key} entries must be >= 1, got {cells}")
+    if config.networks.critic_hidden_dtype not in CRITIC_HIDDEN_DTYPES:
+        raise ValueError(
+            f"networks.critic_hidden_dtype must be one of {', '.join(CRITIC_HIDDEN_DTYPES)}, "
+            f"got {config.networks.critic_hidden_dtype!r}"
+        )
     drop, atoms = config.loss.top_quantiles_to_drop_per_net, config.networks.n_quantiles
     if drop >= atoms:
         raise ValueError(
@@ -312,6 +323,8 @@ def validate_config(config: TrainConfig) -> None:
         raise ValueError(f"loss.k must be in [0, 1], got {config.loss.k}")
     if config.algorithm == "variant":
         _validate_variant(config)
+        if config.networks.critic_hidden_dtype != "float32":
+            raise ValueError("networks.critic_hidden_dtype applies only to algorithm=tqc")
     else:
         for key, value in (("variant", config.variant), ("loss.k", config.loss.k)):
             if value is not None:
