@@ -28,8 +28,8 @@ class EnsembleLinear(nn.Module):
     independently as ``nn.Linear`` would (every entry ``U(-1/sqrt(in), 1/sqrt(in))``).
 
     Shape:
-        ``[N, B, in] -> [N, B, out]`` (one ``baddbmm``), or a shared input
-        ``[B, in] -> [N, B, out]`` (one ``[B, in] @ [in, N * out]`` matmul).
+        ``[N, B, in] -> [N, B, out]``, or a shared input ``[B, in] -> [N, B, out]``: one
+        ``baddbmm`` either way, with a contiguous output.
 
     ``forward(x, compute_dtype)`` casts the input and the parameters to ``compute_dtype``
     for the matmul (the output has that dtype; gradients reach the parameters in theirs);
@@ -62,9 +62,8 @@ class EnsembleLinear(nn.Module):
         if compute_dtype is not None and compute_dtype != weight.dtype:
             weight, bias = weight.to(compute_dtype), bias.to(compute_dtype)
         x = x.to(weight.dtype)
-        if x.ndim == 2:  # shared input
-            flat = x @ weight.transpose(0, 1).reshape(self.in_features, -1)
-            return flat.view(x.shape[0], self.n_members, -1).transpose(0, 1) + bias
+        if x.ndim == 2:  # shared input, read by every member without a copy
+            x = x.expand(self.n_members, *x.shape)
         return torch.baddbmm(bias, x, weight)
 
     @torch.no_grad()
@@ -75,6 +74,33 @@ class EnsembleLinear(nn.Module):
 
     def extra_repr(self) -> str:
         return f"n_members={self.n_members}, in={self.in_features}, out={self.out_features}"
+
+
+class _ReLUFromOutput(torch.autograd.Function):
+    """``relu`` whose backward reads its output: ``grad * sign(out)``.
+
+    Same values and gradients as ``torch.relu``. Under ``torch.compile`` on a CPU,
+    ``torch.relu``'s backward makes inductor store a boolean mask per activation, and in
+    torch 2.14 that store is scalar code: about 3.5 ms per ``[5, 256, 512]`` activation
+    against 0.07 ms for the ReLU itself. ``out`` is saved anyway (the next layer's weight
+    gradient needs it), so this backward costs no memory.
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor) -> Tensor:
+        out = x.clamp_min(0)
+        ctx.save_for_backward(out)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        (out,) = ctx.saved_tensors
+        return grad * out.sign()
+
+
+def relu_from_output(x: Tensor) -> Tensor:
+    """``torch.relu(x)`` with the backward of :class:`_ReLUFromOutput`."""
+    return _ReLUFromOutput.apply(x)
 
 
 class QuantileCriticEnsemble(nn.Module):
@@ -91,7 +117,8 @@ class QuantileCriticEnsemble(nn.Module):
         n_critics: ensemble size ``N >= 1``.
         n_quantiles: atoms per critic ``M >= 1`` (``1`` gives a plain Q ensemble).
         num_cells: hidden widths.
-        activation: activation class, instantiated once.
+        activation: activation class, instantiated once; ``nn.ReLU`` runs as
+            :func:`relu_from_output` (the same function, a faster compiled backward).
         hidden_dtype: opt-in lower precision for the hidden layers' matmuls, ``None``
             (the parameters' dtype) or ``torch.bfloat16``. Parameters, gradients, the last
             layer and the output stay in the parameters' dtype; see docs/training.md for
@@ -131,7 +158,7 @@ class QuantileCriticEnsemble(nn.Module):
             EnsembleLinear(n_critics, w_in, w_out, device=device, dtype=dtype)
             for w_in, w_out in zip(widths[:-1], widths[1:])
         )
-        self.activation = activation()
+        self.activation = relu_from_output if activation is nn.ReLU else activation()
         self.hidden_dtype = hidden_dtype
 
     def forward(self, *inputs: Tensor) -> Tensor:

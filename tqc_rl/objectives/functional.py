@@ -83,7 +83,11 @@ class _QuantileHuberMean(torch.autograd.Function):
         delta = targets[..., None, None, :] - quantiles[..., :, :, None]  # [..., N, M, K]
         clipped = delta.clamp(-kappa, kappa)
         tau = quantile_fractions(quantiles.shape[-1], device=delta.device, dtype=delta.dtype)
-        slope = torch.where(delta < 0, 1.0 - tau[:, None], tau[:, None]).mul_(clipped)
+        # |tau - 1{delta < 0}| as |tau - 1/2 + sign(delta) / 2| (they differ only at
+        # delta = 0, where clipped = 0): no boolean tensor, which inductor's CPU code
+        # would store with scalar instructions.
+        weight = torch.add(tau[:, None] - 0.5, delta.sign(), alpha=0.5).abs_()
+        slope = weight.mul_(clipped)
         count = delta.shape[-3] * delta.shape[-2] * delta.shape[-1]
         ctx.save_for_backward(slope.sum(dim=-1))
         ctx.count = count
