@@ -158,6 +158,7 @@ def test_bias_falls_with_more_dropped_atoms_and_more_min_networks() -> None:
 
 def test_cli_writes_table_and_figure(tmp_path, capsys) -> None:
     argv = ["toy", "seeds=2", "iterations=5", "avg_n=3", "min_n=2", "tqc_d=1", "workers=1"]
+    argv.append("atom_sort=torch")  # the compiled network is tested with train() above
     assert main([*argv, f"out={tmp_path}"]) == 0
     with (tmp_path / "toy_table.csv").open() as handle:
         rows = list(csv.DictReader(handle))
@@ -173,7 +174,9 @@ def test_cli_writes_table_and_figure(tmp_path, capsys) -> None:
     assert "robust bias" in printed and "tqc" in printed
 
 
-@pytest.mark.parametrize("bad", ["foo=1", "reward=tan", "seeds=x", "methods=avg,max", "seeds=0"])
+@pytest.mark.parametrize(
+    "bad", ["foo=1", "reward=tan", "seeds=x", "methods=avg,max", "seeds=0", "atom_sort=fast"]
+)
 def test_cli_rejects_bad_input_with_one_line(bad: str, capsys) -> None:
     assert main(["toy", bad]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1

@@ -8,7 +8,7 @@ setup on 3 seeds):
     tqc_d=0,1,2,3,4,5,6,7,10,13,16                  tqc_n=2        tqc_atoms=25
     iterations=3000        lr=<float>               reward=sin|cos
     device=cpu|cuda|...    member_chunk=<int>       out=<directory>
-    workers=<int>          threads=<int>
+    workers=<int>          threads=<int>            atom_sort=auto|torch|network
 
 On a CPU the default is one process per core (``workers``), each with one torch thread
 (``threads``), which is much faster than one process with several threads when the CPU is
@@ -40,6 +40,7 @@ from tqc_rl.toy.experiment import (
 )
 from tqc_rl.toy.mdp import REWARD_SHAPES, ToyMDP
 from tqc_rl.toy.report import format_table, plot_bubbles, write_table
+from tqc_rl.toy.sorting import SORT_MODES
 
 PRESET_SEEDS = {"full": 100, "quick": 3}
 
@@ -80,6 +81,7 @@ _PARSERS: dict[str, Callable[[str], object]] = {
     "reward": _choice(REWARD_SHAPES),
     "device": str,
     "member_chunk": int,
+    "atom_sort": _choice(SORT_MODES),
     "out": Path,
     "workers": int,
     "threads": int,
@@ -133,6 +135,7 @@ def run_toy(args: argparse.Namespace) -> int:
         "setup": setup,
         "device": device,
         "member_chunk": options.get("member_chunk"),
+        "atom_sort": options.get("atom_sort", "auto"),
     }
     if workers == 1:
         torch.set_num_threads(threads)

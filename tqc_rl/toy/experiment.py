@@ -223,11 +223,11 @@ class ToyEnsemble(nn.Module):
 
     Layer ``l`` holds ``weight`` ``[n, out_l, in_l]`` (``nn.Linear``'s layout, per member)
     and ``bias`` ``[n, out_l, 1]``; activations are feature-major, ``[n, width, B]``, so
-    every layer is one ``baddbmm`` with the long ``B`` axis as the matmul's wide side
+    every layer is one batched matmul with the long ``B`` axis as the matmul's wide side
     (about 10x faster than ``[B, width]`` for the 1-output layer of a Q-network on a
-    CPU). Unlike :class:`~tqc_rl.modules.QuantileCriticEnsemble`, a pass can run on a slice
-    of the members, which the chunked grid pass needs. Parameters start at zero: fill them
-    with :func:`init_member_parameters`.
+    CPU). :meth:`forward` (with autograd, for the buffer) runs all members at once;
+    :meth:`grid_outputs` (no autograd, for the grid) runs them in chunks. Parameters start
+    at zero: fill them with :func:`init_member_parameters`.
 
     Args:
         n_members: networks ``n``.
@@ -256,12 +256,12 @@ class ToyEnsemble(nn.Module):
         )
         self._grid_cache: tuple[Tensor, Tensor, list[Tensor]] | None = None
 
-    def forward(self, actions: Tensor, members: slice = slice(None)) -> Tensor:
-        """Outputs of ``members`` on the actions ``[B]``, shape ``[n_selected, M, B]``."""
+    def forward(self, actions: Tensor) -> Tensor:
+        """Outputs of every member on the actions ``[B]``, shape ``[n, M, B]``."""
         (first_weight, *weights), (first_bias, *biases) = self.weights, self.biases
-        hidden = torch.addcmul(first_bias[members], first_weight[members], actions.view(1, 1, -1))
+        hidden = torch.addcmul(first_bias, first_weight, actions.view(1, 1, -1))
         for weight, bias in zip(weights, biases, strict=True):
-            hidden = torch.baddbmm(bias[members], weight[members], hidden.relu_())
+            hidden = torch.baddbmm(bias, weight, hidden.relu_())
         return hidden
 
     @torch.no_grad()
