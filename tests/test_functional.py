@@ -128,3 +128,20 @@ def test_dropped_atom_proportions():
     torch.testing.assert_close(unsorted_share, torch.tensor([1 / 2, 1 / 6, 1 / 3]))
     zeros_sorted, zeros_unsorted = dropped_atom_proportions(torch.zeros(4, 3, dtype=torch.long), 0)
     assert zeros_sorted.tolist() == [0.0] * 3 and zeros_unsorted.tolist() == [0.0] * 3
+
+
+def test_quantile_huber_loss_works_under_vmap_and_func_grad() -> None:
+    # TorchRL's losses vmap over stacked critic parameters; the written-out gradient must
+    # compose with functorch transforms and agree with autograd.
+    quantiles, targets = torch.randn(4, 3, 5), torch.randn(4, 7)
+
+    def per_element(q: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return quantile_huber_loss(q, t, reduction="none")
+
+    torch.testing.assert_close(
+        torch.vmap(per_element)(quantiles, targets), per_element(quantiles, targets)
+    )
+    functional = torch.func.grad(lambda q: quantile_huber_loss(q, targets))(quantiles)
+    quantiles.requires_grad_(True)
+    quantile_huber_loss(quantiles, targets).backward()
+    torch.testing.assert_close(functional, quantiles.grad)

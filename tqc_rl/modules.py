@@ -86,11 +86,15 @@ class _ReLUFromOutput(torch.autograd.Function):
     gradient needs it), so this backward costs no memory.
     """
 
+    generate_vmap_rule = True  # TorchRL's losses vmap critics over stacked parameters
+
     @staticmethod
-    def forward(ctx, x: Tensor) -> Tensor:
-        out = x.clamp_min(0)
-        ctx.save_for_backward(out)
-        return out
+    def forward(x: Tensor) -> Tensor:
+        return x.clamp_min(0)
+
+    @staticmethod
+    def setup_context(ctx, inputs: tuple[Tensor], output: Tensor) -> None:
+        ctx.save_for_backward(output)
 
     @staticmethod
     def backward(ctx, grad: Tensor) -> Tensor:

@@ -61,7 +61,7 @@ def quantile_huber_loss(
             "quantiles [..., N, M] and targets [..., K] must share their batch shape; got "
             f"quantiles {tuple(quantiles.shape)} and targets {tuple(targets.shape)}"
         )
-    per_element = _QuantileHuberMean.apply(quantiles, targets.detach(), kappa)  # [...]
+    per_element, _ = _QuantileHuberMean.apply(quantiles, targets.detach(), kappa)  # [...]
     if reduction == "none":
         return per_element
     if reduction == "sum":
@@ -78,8 +78,10 @@ class _QuantileHuberMean(torch.autograd.Function):
     several ``[..., N, M, K]`` intermediates autograd would keep.
     """
 
+    generate_vmap_rule = True
+
     @staticmethod
-    def forward(ctx, quantiles: Tensor, targets: Tensor, kappa: float) -> Tensor:
+    def forward(quantiles: Tensor, targets: Tensor, kappa: float) -> tuple[Tensor, Tensor]:
         delta = targets[..., None, None, :] - quantiles[..., :, :, None]  # [..., N, M, K]
         clipped = delta.clamp(-kappa, kappa)
         tau = quantile_fractions(quantiles.shape[-1], device=delta.device, dtype=delta.dtype)
@@ -88,15 +90,19 @@ class _QuantileHuberMean(torch.autograd.Function):
         # would store with scalar instructions.
         weight = torch.add(tau[:, None] - 0.5, delta.sign(), alpha=0.5).abs_()
         slope = weight.mul_(clipped)
+        per_element = (slope * delta.sub_(clipped, alpha=0.5)).mean(dim=(-3, -2, -1))
         count = delta.shape[-3] * delta.shape[-2] * delta.shape[-1]
-        ctx.save_for_backward(slope.sum(dim=-1))
-        ctx.count = count
-        return (slope * delta.sub_(clipped, alpha=0.5)).mean(dim=(-3, -2, -1))
+        return per_element, slope.sum(dim=-1) / count
 
     @staticmethod
-    def backward(ctx, grad: Tensor) -> tuple[Tensor, None, None]:
-        (slope_sum,) = ctx.saved_tensors  # [..., N, M]
-        return slope_sum * grad[..., None, None].neg() / ctx.count, None, None
+    def setup_context(ctx, inputs: tuple, output: tuple[Tensor, Tensor]) -> None:
+        ctx.mark_non_differentiable(output[1])
+        ctx.save_for_backward(output[1])
+
+    @staticmethod
+    def backward(ctx, grad: Tensor, _: Tensor) -> tuple[Tensor, None, None]:
+        (mean_slope,) = ctx.saved_tensors  # [..., N, M]: d per_element / d quantiles, negated
+        return mean_slope * grad[..., None, None].neg(), None, None
 
 
 def _check_drop(n_atoms: int, drop_per_net: int) -> None:
