@@ -66,7 +66,7 @@ def paper_config(recipe: str, env_id: str, drop_per_net: int, total_steps: int) 
         ),
         loss=LossConfig(top_quantiles_to_drop_per_net=drop_per_net, kappa=1.0, gamma=0.99),
         replay=ReplayConfig(capacity=1_000_000, batch_size=256),
-        optim=OptimConfig(compile=True),  # the compiled update: same numbers, ~1.2x faster
+        optim=OptimConfig(compile=True),  # the compiled update: same numbers, ~1.1-1.2x faster
         eval=EvalConfig(interval=1000, episodes=10, final_window=100),
     )
 
