@@ -5,7 +5,13 @@ from __future__ import annotations
 import pytest
 import torch
 
-from tqc_rl.toy.sorting import column_sort, network_sort, odd_even_merge_comparators, torch_sort
+from tqc_rl.toy.sorting import (
+    column_sort,
+    compiled_network_sort,
+    network_sort,
+    odd_even_merge_comparators,
+    torch_sort,
+)
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 7, 25, 50, 64, 65])
@@ -26,6 +32,7 @@ def test_comparators_are_ordered_pairs_within_range() -> None:
 
 def test_column_sort_picks_the_network_on_cpu_and_rejects_unknown_modes() -> None:
     assert column_sort("torch", torch.device("cpu")) is torch_sort
-    assert column_sort("auto", torch.device("cpu")) is not torch_sort
+    assert column_sort("auto", torch.device("cpu")) is compiled_network_sort
+    assert column_sort("auto", torch.device("meta")) is torch_sort  # other devices
     with pytest.raises(ValueError, match="atom_sort must be one of"):
         column_sort("quick", torch.device("cpu"))

@@ -81,9 +81,10 @@ class _ReLUFromOutput(torch.autograd.Function):
 
     Same values and gradients as ``torch.relu``. Under ``torch.compile`` on a CPU,
     ``torch.relu``'s backward makes inductor store a boolean mask per activation, and in
-    torch 2.14 that store is scalar code: about 3.5 ms per ``[5, 256, 512]`` activation
-    against 0.07 ms for the ReLU itself. ``out`` is saved anyway (the next layer's weight
-    gradient needs it), so this backward costs no memory.
+    torch 2.14 that store is scalar code: 3.6-4.3 ms per ``[5, 256, 512]`` activation
+    against 0.07-0.09 ms for the ReLU itself (``python -m bench.kernels``). ``out`` is
+    saved anyway (the next layer's weight gradient needs it), so this backward costs no
+    memory.
     """
 
     generate_vmap_rule = True  # TorchRL's losses vmap critics over stacked parameters
@@ -173,11 +174,12 @@ class QuantileCriticEnsemble(nn.Module):
                 f"shape {tuple(x.shape)}"
             )
         batch_shape = x.shape[:-1]
-        *hidden, last = self.layers
         h = x.reshape(-1, self.in_features)
-        for index, layer in enumerate(hidden):
-            h = layer(self.activation(h) if index else h, self.hidden_dtype)  # [N, B, out]
-        h = last(self.activation(h) if hidden else h)
+        for index, layer in enumerate(self.layers):
+            if index:
+                h = self.activation(h)
+            is_last = index == len(self.layers) - 1
+            h = layer(h, None if is_last else self.hidden_dtype)  # [N, B, out]
         return h.transpose(0, 1).reshape(*batch_shape, self.n_critics, self.n_quantiles)
 
     def load_member(self, index: int, linears: Sequence[nn.Linear]) -> None:

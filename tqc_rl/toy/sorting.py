@@ -5,8 +5,9 @@ TQC's greedy policy needs the pooled atoms of every grid action sorted at every 
 on a CPU sorts each of the ``S * G`` short columns on its own and dominated the sweep. A
 sorting network (Batcher's odd-even merge sort: a fixed list of compare-exchanges) instead
 applies every compare-exchange to whole rows at once, which compiles into one vectorised
-loop. Its output is the same permutation of the same values as ``torch.sort``'s: ``min``
-and ``max`` are exact, so the result is bitwise equal.
+loop. For NaN-free input its output is the same permutation of the same values as
+``torch.sort``'s: ``min`` and ``max`` are exact, so the result is bitwise equal (NaNs are
+not sorted last as ``torch.sort`` does).
 """
 
 from __future__ import annotations
