@@ -16,7 +16,7 @@ The study lives in tqc_rl.train.studies. Values shared by every run
     recipe               = appendix_e
     algorithm            = variant
     seed                 = 0
-    random_steps         = 0
+    random_steps         = 25000
     networks.actor_cells = 256,256
     loss.kappa           = 1.0
     loss.gamma           = 0.99

@@ -16,6 +16,7 @@ from matplotlib.collections import LineCollection, PolyCollection
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
+from tqc_rl import make_actor
 from tqc_rl.cli import main
 from tqc_rl.diagnostics.agent import RolloutPolicy, load_agent, rollout_policy, value_estimate
 from tqc_rl.diagnostics.atoms import (
@@ -29,12 +30,14 @@ from tqc_rl.diagnostics.overestimation import (
     as_observation,
     capture_state,
     measure_overestimation,
+    min_steps_left,
     plot_overestimation,
     restore_state,
     rollout_returns,
+    sample_state_actions,
 )
 from tqc_rl.train import apply_overrides, get_recipe, train
-from tqc_rl.train.env import make_env
+from tqc_rl.train.env import make_env, make_gym_env
 from tqc_rl.variants import build_variant
 
 
@@ -113,6 +116,56 @@ def test_monte_carlo_mean_of_stochastic_policy_converges_to_its_value() -> None:
     stderr = rewards.std() / math.sqrt(rollouts)
     assert abs(rewards.mean() - truth) < 4 * stderr
     assert stderr < 0.2 * truth  # the test can detect a wrong mean
+
+
+class AliveBonus(gymnasium.Wrapper):
+    """Reward 1 at every step, never terminated: the value at ``L`` steps to the limit is
+    ``(1 - gamma^L) / (1 - gamma)``, against ``1 / (1 - gamma)`` without the limit."""
+
+    def step(self, action):
+        observation, _, _, truncated, info = self.env.step(action)
+        return observation, 1.0, False, truncated, info
+
+
+gymnasium.register(
+    "AliveBonusSwimmer-v0",
+    entry_point=lambda **kwargs: AliveBonus(gymnasium.make("Swimmer-v5", **kwargs).unwrapped),
+    max_episode_steps=600,
+)
+
+
+def test_min_steps_left_bounds_the_cut_tail() -> None:
+    assert min_steps_left(0.99, 0.01) == 459
+    assert 0.99**459 <= 0.01 < 0.99**458
+    assert min_steps_left(0.9, 0.5) == 7
+    for bad in ({"gamma": 1.0, "tail_tolerance": 0.01}, {"gamma": 0.99, "tail_tolerance": 0}):
+        with pytest.raises(ValueError, match="must be in"):
+            min_steps_left(**bad)
+
+
+def test_pairs_near_the_time_limit_are_left_out_known_answer() -> None:
+    """Constant reward: the kept pairs' Monte-Carlo returns are within 1% of the true value."""
+    gamma, least = 0.99, min_steps_left(0.99, 0.01)
+    env = make_gym_env("AliveBonusSwimmer-v0")
+    torch.manual_seed(0)
+    actor = make_actor(8, Bounded(-1.0, 1.0, (2,)), num_cells=(16,))
+    policy = RolloutPolicy(actor, stochastic=True, entropy_weight=0.0)
+    draw = sample_state_actions(env, policy, pairs=30, episodes=2, seed=0, min_steps_left=least)
+    assert (draw.visited, draw.eligible) == (1200, 2 * (600 - least + 1))
+    assert len(draw.samples) == 30 and all(s.steps_left >= least for s in draw.samples)
+    envs = [make_gym_env("AliveBonusSwimmer-v0") for _ in draw.samples]
+    for rollout_env, sample in zip(envs, draw.samples):
+        rollout_env.reset(seed=0)
+        restore_state(rollout_env, sample.state)
+    first = np.stack([sample.action for sample in draw.samples])
+    returns, _ = rollout_returns(envs, first, policy, gamma)
+    expected = [(1 - gamma**s.steps_left) / (1 - gamma) for s in draw.samples]
+    np.testing.assert_allclose(returns, expected, rtol=1e-9)
+    assert returns.min() >= 0.99 / (1 - gamma)  # the tail cut is at most 1% of the value
+    unfiltered = sample_state_actions(env, policy, pairs=1200, episodes=2, seed=0)
+    assert min(s.steps_left for s in unfiltered.samples) == 1  # without it, pairs reach the end
+    with pytest.raises(ValueError, match="at least 459 steps before the time limit"):
+        sample_state_actions(env, policy, pairs=500, episodes=1, seed=0, min_steps_left=least)
 
 
 def test_restored_hopper_state_reproduces_the_trajectory_bitwise() -> None:
@@ -194,7 +247,8 @@ def test_overestimation_cli_writes_distribution_and_figure(tiny_runs, tmp_path, 
     for row, written in zip(rows, table):  # the same numbers with one or two processes
         assert float(written["delta"]) == row.delta
         assert row.delta == pytest.approx(row.q_hat - row.q_mc)
-        assert 0 < row.steps_left <= 1000 and row.rollouts == 3
+        assert row.min_steps_left == 459 <= row.steps_left <= 1000 and row.rollouts == 3
+        assert row.eligible_states <= row.visited_states
     agent = load_agent(tiny_runs["n2"])
     assert rollout_policy(agent).entropy_weight == pytest.approx(agent.loss.alpha.item())
     assert json.loads((tiny_runs["n2"] / "summary.json").read_text())["final_score"] == (

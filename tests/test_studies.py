@@ -125,7 +125,18 @@ def expected_runs(study: str) -> dict[tuple[str, str, int], tuple]:
             for name, cells in (("TQC-small", SMALL), ("TQC", BIG))
             for n in (2, 5)
         }
-    return {(label, env_id, steps): run for label, run in table.items() for env_id, steps in FIVE}
+    warmup = 25_000 if study == "appendix_e" else 0  # the TD3 family's random steps
+    return {(label, env_id, warmup): run for label, run in table.items() for env_id, _ in FIVE}
+
+
+@pytest.mark.parametrize(
+    "study, family_steps", [("appendix_e", 25_000), ("appendix_f1", 0), ("appendix_f3", 0)]
+)
+def test_warmup_is_the_familys_and_settable_from_the_cli(study, family_steps, capsys) -> None:
+    assert {config.random_steps for config in RECIPES[study].build()} == {family_steps}
+    assert main(["train", study, "random_steps=1234", "--print-config"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert {config["random_steps"] for config in printed} == {1234}
 
 
 @pytest.mark.parametrize("study", STUDIES)
@@ -228,6 +239,7 @@ def test_config_tells_the_truth_about_the_networks(config: TrainConfig) -> None:
 
 
 TD3_RESUME = [
+    "random_steps=0",  # the TD3 family warms up for 25 000 steps; updates from step 32 here
     "networks.critic_cells=16,16",
     "replay.batch_size=32",
     "replay.capacity=1000",

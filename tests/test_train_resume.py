@@ -15,7 +15,12 @@ import torch
 from tqc_rl.cli import main
 from tqc_rl.train import Algorithm, TrainingDivergedError, resume, train
 from tqc_rl.train.algorithms import ALGORITHMS, build_tqc, register_algorithm
-from tqc_rl.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from tqc_rl.train.checkpoint import (
+    CHECKPOINT_FORMAT,
+    CheckpointError,
+    load_checkpoint,
+    save_checkpoint,
+)
 from tqc_rl.train.config import apply_overrides
 from tqc_rl.train.loop import CHECKPOINT_FILE, EVALUATIONS_FILE
 from tqc_rl.train.recipes import get_recipe
@@ -195,7 +200,7 @@ def test_bad_checkpoint_on_resume_is_one_line_exit_2(
     assert main(["train", "--resume", str(run_dir)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     expected = {"truncate": "corrupt checkpoint", "missing": "no checkpoint at",
-                "foreign": "is not a tqc_rl.checkpoint/1 checkpoint"}[damage]  # fmt: skip
+                "foreign": f"is not a {CHECKPOINT_FORMAT} checkpoint"}[damage]  # fmt: skip
     assert len(err) == 1 and expected in err[0]
     assert sorted(p.name for p in run_dir.rglob("*")) == before
 

@@ -38,6 +38,13 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--episodes", type=int, default=10, help="episodes to draw pairs from")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--tail-tolerance",
+        type=float,
+        default=0.01,
+        help="draw pairs only from states so far from the time limit that the cut rollout "
+        "misses at most this share of the value, gamma^steps_left (default 0.01)",
+    )
     parser.add_argument("-o", "--output", default="overestimation.png", help="figure to write")
     parser.set_defaults(handler=overestimation_command)
 
@@ -69,6 +76,7 @@ def overestimation_command(args: argparse.Namespace) -> int:
         episodes=args.episodes,
         workers=args.workers,
         seed=args.seed,
+        tail_tolerance=args.tail_tolerance,
     )
     table = output.with_suffix(".csv")
     write_estimates(rows, table)
@@ -79,8 +87,14 @@ def overestimation_command(args: argparse.Namespace) -> int:
         scores = [score for score in finals.values() if score is not None]
         final = f"{statistics.fmean(scores):.1f}" if scores else "-"
         spread = f"{statistics.fmean(deltas):+.2f} +- {statistics.pstdev(deltas):.2f}"
-        print(f"{label}: Delta {spread} over {len(deltas)} pairs of {len(finals)} agent(s); "
-              f"final return {final}")  # fmt: skip
+        draws = {row.run_dir: (row.eligible_states, row.visited_states) for row in group}
+        eligible, visited = (sum(counts) for counts in zip(*draws.values()))
+        least = group[0].min_steps_left
+        print(
+            f"{label}: Delta {spread} over {len(deltas)} pairs of {len(finals)} agent(s), drawn "
+            f"from {eligible} of {visited} visited states at least {least} steps before the "
+            f"time limit; final return {final}"
+        )
     print(f"wrote {table} and {output}")
     return 0
 

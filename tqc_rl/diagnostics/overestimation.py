@@ -7,8 +7,9 @@ snapshot into several environments and follows the policy to the end of the epis
 Monte-Carlo one and :func:`plot_overestimation` draws Figure 19's layout.
 
 The rollouts step raw Gymnasium environments (the ``gymnasium.make`` wrappers the
-training env also has, including the ``TimeLimit``) with float32 observations, as the
-agent saw them through TorchRL's ``DoubleToFloat``.
+training env also has, including the ``TimeLimit``, acting in ``[-1, 1]`` through
+:func:`~tqc_rl.train.env.make_gym_env` as the training env does) with float32
+observations, as the agent saw them through TorchRL's ``DoubleToFloat``.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from tqc_rl.diagnostics.agent import (
     value_estimate,
 )
 from tqc_rl.train.config import TrainConfig, config_to_dict
+from tqc_rl.train.env import make_gym_env
 
 # Environments stepped in lockstep by one task; fixed, so results do not depend on --workers.
 ENVS_PER_TASK = 200
@@ -118,44 +120,90 @@ class StateActionSample:
     steps_left: int
 
 
+def min_steps_left(gamma: float, tail_tolerance: float) -> int:
+    """Fewest steps before the time limit whose cut tail ``gamma^L`` is ``<= tail_tolerance``.
+
+    A rollout from a state ``L`` steps before the limit misses at most ``gamma^L`` of an
+    infinite-horizon value (rewards bounded by the value's scale): ``L = 459`` for
+    ``gamma = 0.99`` and ``tail_tolerance = 0.01``.
+    """
+    if not 0 < gamma < 1:
+        raise ValueError(f"gamma must be in (0, 1) to bound the cut tail, got {gamma}")
+    if not 0 < tail_tolerance < 1:
+        raise ValueError(f"tail_tolerance must be in (0, 1), got {tail_tolerance}")
+    steps = math.ceil(math.log(tail_tolerance) / math.log(gamma))
+    return steps + (gamma**steps > tail_tolerance)  # guard the float rounding of the ceil
+
+
+@dataclass
+class PairDraw:
+    """The pairs :func:`sample_state_actions` drew, and from how many states.
+
+    ``eligible`` counts the visited states with at least ``min_steps_left`` steps to the
+    time limit; the pairs are a uniform sample of those.
+    """
+
+    samples: list[StateActionSample]
+    visited: int
+    eligible: int
+    min_steps_left: int
+
+
 def sample_state_actions(
-    env: gymnasium.Env, policy: RolloutPolicy, pairs: int, episodes: int, seed: int
-) -> list[StateActionSample]:
+    env: gymnasium.Env,
+    policy: RolloutPolicy,
+    pairs: int,
+    episodes: int,
+    seed: int,
+    *,
+    min_steps_left: int = 1,
+) -> PairDraw:
     """``pairs`` pairs drawn uniformly from the states of ``episodes`` episodes of ``policy``.
 
     Episodes start from ``env.reset(seed=seed + i)``; the pairs are a uniform reservoir
-    sample (without replacement) of all visited ``(s, a)``, drawn with ``seed``. Raises
-    ``ValueError`` when the episodes visit fewer than ``pairs`` states.
+    sample (without replacement) of the visited ``(s, a)`` with at least
+    ``min_steps_left`` steps to the time limit (the first one included), drawn with
+    ``seed``. Raises ``ValueError`` when the episodes visit fewer such states than
+    ``pairs``.
     """
-    if pairs < 1 or episodes < 1:
-        raise ValueError(f"pairs and episodes must be >= 1, got {pairs} and {episodes}")
+    if pairs < 1 or episodes < 1 or min_steps_left < 1:
+        raise ValueError(
+            f"pairs, episodes and min_steps_left must be >= 1, got {pairs}, {episodes} and "
+            f"{min_steps_left}"
+        )
     limit = _time_limit(env)
     rng = np.random.default_rng(seed)
     reservoir: list[StateActionSample] = []
-    visited = 0
+    visited = eligible = 0
     for episode in range(episodes):
         observation, _ = env.reset(seed=seed + episode)
         done = False
         while not done:
             action = policy(as_observation(observation)[None])[0][0].numpy()
-            slot = visited if visited < pairs else int(rng.integers(visited + 1))
-            if slot < pairs:
-                sample = StateActionSample(
-                    state=capture_state(env),
-                    observation=as_observation(observation).numpy(),
-                    action=action,
-                    steps_left=limit._max_episode_steps - limit._elapsed_steps,
-                )
-                if slot == len(reservoir):
-                    reservoir.append(sample)
-                else:
-                    reservoir[slot] = sample
+            steps_left = limit._max_episode_steps - limit._elapsed_steps
             visited += 1
+            if steps_left >= min_steps_left:
+                slot = eligible if eligible < pairs else int(rng.integers(eligible + 1))
+                eligible += 1
+                if slot < pairs:
+                    sample = StateActionSample(
+                        state=capture_state(env),
+                        observation=as_observation(observation).numpy(),
+                        action=action,
+                        steps_left=steps_left,
+                    )
+                    if slot == len(reservoir):
+                        reservoir.append(sample)
+                    else:
+                        reservoir[slot] = sample
             observation, _, terminated, truncated, _ = env.step(action)
             done = terminated or truncated
-    if visited < pairs:
-        raise ValueError(f"{episodes} episodes visited {visited} states, fewer than pairs={pairs}")
-    return reservoir
+    if eligible < pairs:
+        raise ValueError(
+            f"{episodes} episodes visited {eligible} states at least {min_steps_left} steps "
+            f"before the time limit ({visited} in all), fewer than pairs={pairs}"
+        )
+    return PairDraw(reservoir, visited, eligible, min_steps_left)
 
 
 def rollout_returns(
@@ -202,7 +250,7 @@ class _EnvPool:
     def get(self, env_id: str, count: int) -> list[gymnasium.Env]:
         envs = self._envs.setdefault(env_id, [])
         while len(envs) < count:
-            env = gymnasium.make(env_id)
+            env = make_gym_env(env_id)
             env.reset(seed=0)  # Gymnasium's order enforcing: step only after a reset
             envs.append(env)
         return envs[:count]
@@ -258,7 +306,9 @@ class PairEstimate:
 
     ``q_mc`` is the Monte-Carlo estimate of what the critic estimates (entropy terms
     included for maximum-entropy agents), ``q_mc_reward`` its rewards-only part;
-    ``delta = q_hat - q_mc`` and ``delta_reward = q_hat - q_mc_reward``.
+    ``delta = q_hat - q_mc`` and ``delta_reward = q_hat - q_mc_reward``. The agent's pairs
+    were drawn from ``eligible_states`` of its ``visited_states`` states, those at least
+    ``min_steps_left`` steps before the time limit (:class:`PairDraw`).
     """
 
     variant: str
@@ -268,6 +318,9 @@ class PairEstimate:
     final_return: float | None
     pair: int
     steps_left: int
+    min_steps_left: int
+    eligible_states: int
+    visited_states: int
     rollouts: int
     entropy_weight: float
     q_hat: float
@@ -309,11 +362,14 @@ def measure_overestimation(
     episodes: int = 10,
     workers: int = 1,
     seed: int = 0,
+    tail_tolerance: float = 0.01,
 ) -> list[PairEstimate]:
     """``Delta(s, a) = Qhat(s, a) - Q_MC(s, a)`` for ``pairs`` pairs of each run's agent.
 
     Pairs come from ``episodes`` fresh episodes of each agent's policy
-    (:func:`sample_state_actions`); ``Q_MC`` averages ``rollouts`` rollouts
+    (:func:`sample_state_actions`), from the states far enough from the time limit that a
+    rollout cut there misses at most ``tail_tolerance`` of the value
+    (:func:`min_steps_left` with the run's gamma); ``Q_MC`` averages ``rollouts`` rollouts
     (:func:`rollout_returns`, one when the policy is deterministic) discounted with the
     run's gamma; ``Qhat`` is :func:`~tqc_rl.diagnostics.agent.value_estimate`. Rollouts run
     in ``workers`` processes (one torch thread each); the result does not depend on
@@ -326,19 +382,21 @@ def measure_overestimation(
             raise ValueError(f"{name} must be >= 1, got {value}")
     agents = [load_agent(run_dir) for run_dir in run_dirs]
     for agent in agents:
-        env = gymnasium.make(agent.config.env.id)
+        env = make_gym_env(agent.config.env.id)
         check_mujoco(env)
         env.close()
     labels = variant_labels([agent.config for agent in agents])
     policies = [rollout_policy(agent) for agent in agents]
     tasks: list[_Task] = []
-    samples_per_agent: list[list[StateActionSample]] = []
+    draws: list[PairDraw] = []
     for agent_index, (agent, policy) in enumerate(zip(agents, policies)):
         torch.manual_seed(seed)
-        env = gymnasium.make(agent.config.env.id)
-        samples = sample_state_actions(env, policy, pairs, episodes, seed)
+        env = make_gym_env(agent.config.env.id)
+        least = min_steps_left(agent.config.loss.gamma, tail_tolerance)
+        draw = sample_state_actions(env, policy, pairs, episodes, seed, min_steps_left=least)
         env.close()
-        samples_per_agent.append(samples)
+        draws.append(draw)
+        samples = draw.samples
         agent_rollouts = rollouts if policy.stochastic else 1
         per_task = max(1, ENVS_PER_TASK // agent_rollouts)
         for start in range(0, pairs, per_task):
@@ -361,17 +419,19 @@ def measure_overestimation(
             results = list(executor.map(_run_task_in_worker, tasks))
     estimates = iter(np.concatenate(results))
     rows = []
-    for agent, label, policy, samples in zip(agents, labels, policies, samples_per_agent):
-        observations = torch.as_tensor(np.stack([s.observation for s in samples]))
-        actions = torch.as_tensor(np.stack([s.action for s in samples]))
+    for agent, label, policy, draw in zip(agents, labels, policies, draws):
+        observations = torch.as_tensor(np.stack([s.observation for s in draw.samples]))
+        actions = torch.as_tensor(np.stack([s.action for s in draw.samples]))
         q_hat = value_estimate(agent.loss, observations, actions).double().numpy()
-        for index, (sample, q_hat_value) in enumerate(zip(samples, q_hat.tolist())):
+        for index, (sample, q_hat_value) in enumerate(zip(draw.samples, q_hat.tolist())):
             reward_mean, log_prob_mean, soft_std = next(estimates).tolist()
             q_mc = reward_mean - policy.entropy_weight * log_prob_mean
             rows.append(PairEstimate(
                 variant=label, run_dir=str(agent.run_dir), seed=agent.config.seed,
                 env_step=agent.step, final_return=agent.final_return, pair=index,
-                steps_left=sample.steps_left, rollouts=rollouts if policy.stochastic else 1,
+                steps_left=sample.steps_left, min_steps_left=draw.min_steps_left,
+                eligible_states=draw.eligible, visited_states=draw.visited,
+                rollouts=rollouts if policy.stochastic else 1,
                 entropy_weight=policy.entropy_weight, q_hat=q_hat_value, q_mc=q_mc,
                 q_mc_std=soft_std, q_mc_reward=reward_mean, delta=q_hat_value - q_mc,
                 delta_reward=q_hat_value - reward_mean,

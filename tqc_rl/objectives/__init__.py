@@ -1,6 +1,6 @@
 """Loss functions: pure tensor functions and TorchRL ``LossModule`` classes."""
 
-from tqc_rl.objectives.common import EnsembleCriticLoss, MaxEntropyLoss
+from tqc_rl.objectives.common import EnsembleCriticLoss, MaxEntropyLoss, auto_target_entropy
 from tqc_rl.objectives.functional import (
     critic_regression_loss,
     dropped_atom_proportions,
@@ -21,6 +21,7 @@ __all__ = [
     "QuantileTD3Loss",
     "TD3Updater",
     "TQCLoss",
+    "auto_target_entropy",
     "critic_regression_loss",
     "dropped_atom_proportions",
     "max_td_error",

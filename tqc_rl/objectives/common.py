@@ -19,7 +19,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import Tensor
 from torch.func import functional_call
-from torchrl.data import TensorSpec
+from torchrl.data import Bounded, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.sac import compute_rsample_log_prob
@@ -204,6 +204,23 @@ class EnsembleCriticLoss(LossModule):
         return reward.to(next_value.dtype) + discount * not_terminal * next_value
 
 
+def auto_target_entropy(action_spec: TensorSpec) -> float:
+    """``-dim(A)`` as the official code means it: an entropy of actions in ``[-1, 1]``.
+
+    A policy squashed to bounds ``[low, high]`` (a ``TanhNormal`` scaled to a bounded
+    spec) has ``log pi`` lower by ``sum(log((high - low) / 2))`` than the same policy in
+    ``[-1, 1]``; the target is shifted by the same amount, so the temperature sees the
+    same ``log pi + target`` (and the same gradient) whatever the spec's bounds: for
+    Humanoid-v5's ``+-0.4`` over 17 dimensions, ``-17 + 17 log 0.4 = -32.6``. A spec
+    in ``[-1, 1]`` (the training loop's environments act there) gives ``-dim(A)``.
+    """
+    dim = action_spec.shape[-1] if action_spec.ndim else 1
+    if not isinstance(action_spec, Bounded):
+        return -float(dim)
+    half_range = (action_spec.space.high.double() - action_spec.space.low.double()) / 2
+    return -float(dim) + half_range.expand(action_spec.shape).log().sum().item()
+
+
 class MaxEntropyLoss(EnsembleCriticLoss):
     """SAC-style loss: stochastic actor, learned temperature, shared forward pass.
 
@@ -217,7 +234,8 @@ class MaxEntropyLoss(EnsembleCriticLoss):
         alpha_init: initial temperature, ``> 0``.
         min_alpha, max_alpha: optional clamps of alpha.
         fixed_alpha: keep alpha at ``alpha_init`` (``log_alpha`` is then a buffer).
-        target_entropy: ``"auto"`` (``-dim(A)``) or a float.
+        target_entropy: ``"auto"`` (:func:`auto_target_entropy`: ``-dim(A)`` in the unit
+            action space ``[-1, 1]``, shifted by the log-scale of a bounded spec) or a float.
         action_spec: action spec for ``"auto"``; defaults to the actor's spec.
         delay_qvalue, kappa, reduction, use_prioritized_weights: see
             :class:`EnsembleCriticLoss`.
@@ -286,7 +304,7 @@ class MaxEntropyLoss(EnsembleCriticLoss):
                 "target_entropy='auto' needs an action spec: pass action_spec or a float "
                 "target_entropy"
             )
-        return -float(action_spec.shape[-1] if action_spec.ndim else 1)
+        return auto_target_entropy(action_spec)
 
     @property
     def alpha(self) -> Tensor:

@@ -46,7 +46,11 @@ class TQCLoss(MaxEntropyLoss):
         alpha_init: initial entropy temperature, ``> 0``.
         min_alpha, max_alpha: optional clamps of alpha.
         fixed_alpha: keep alpha at ``alpha_init``.
-        target_entropy: ``"auto"`` (``-dim(A)``) or a float.
+        target_entropy: ``"auto"`` or a float. ``"auto"`` is ``-dim(A)`` for actions in
+            ``[-1, 1]`` and, for an actor scaled to other bounds, that target shifted by
+            the log-scale ``sum(log((high - low) / 2))``
+            (:func:`~tqc_rl.objectives.common.auto_target_entropy`), so the temperature
+            follows the same dynamics as the unit-space agent's.
         action_spec: action spec for ``"auto"``; defaults to the actor's spec.
         delay_qvalue: keep target critic parameters (for ``SoftUpdate``).
         reduction: ``"mean"`` (default), ``"sum"`` or ``"none"`` over the batch.

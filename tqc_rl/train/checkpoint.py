@@ -20,7 +20,13 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import ReplayBuffer
 
-CHECKPOINT_FORMAT = "tqc_rl.checkpoint/1"
+# /2: the policy acts, and the critics and the replay buffer see actions, in [-1, 1].
+CHECKPOINT_FORMAT = "tqc_rl.checkpoint/2"
+OLD_FORMATS = {
+    "tqc_rl.checkpoint/1": "written by an older tqc_rl whose policy and critics act in the "
+    "environment's own action bounds; this version acts in [-1, 1] (as the official TQC code "
+    "does), so the checkpoint cannot be resumed or evaluated: train the run again"
+}
 
 
 class CheckpointError(ValueError):
@@ -63,6 +69,8 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         ) from None
     except (RuntimeError, EOFError, OSError, ValueError) as error:
         raise CheckpointError(f"corrupt checkpoint {path}: {error}") from None
+    if isinstance(state, dict) and state.get("format") in OLD_FORMATS:
+        raise CheckpointError(f"{path}: {OLD_FORMATS[state['format']]}")
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint")
     return state

@@ -1,14 +1,31 @@
-"""Environments and the exactly-resumable transition stream of the training loop."""
+"""Environments and the exactly-resumable transition stream of the training loop.
+
+Every environment acts in ``[-1, 1]`` per action dimension, as in the official TQC code
+(which wraps Gymnasium envs in ``RescaleAction(env, -1, 1)``): the policy samples, and the
+critics and the replay buffer see, unit-space actions, and :func:`scale_unit_action` maps
+them to the environment's own bounds. So the default target entropy ``-dim(A)`` means the
+same constraint in every environment.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
 import gymnasium
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
+from torch import Tensor
 from torchrl.data import Bounded
-from torchrl.envs import Compose, DoubleToFloat, GymEnv, RewardSum, StepCounter, TransformedEnv
+from torchrl.envs import (
+    ActionScaling,
+    Compose,
+    DoubleToFloat,
+    GymEnv,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+)
 from torchrl.envs.utils import step_mdp
 
 # The leaves of a transition the replay buffer keeps (what TD-style losses read).
@@ -23,17 +40,83 @@ TRANSITION_KEYS = (
 )
 
 
-def make_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
-    """A seeded TorchRL ``GymEnv`` with float32 observations, episode reward and step count.
+def scale_unit_action(action: Tensor, low: Tensor, high: Tensor) -> Tensor:
+    """Map a unit-space action ``[..., A]`` in ``[-1, 1]`` to ``[low, high]`` (``[A]`` each).
 
-    ``terminated`` and ``truncated`` (Gymnasium's time limit) stay separate entries; only
-    ``terminated`` stops bootstrapping in the losses. Raises ``ValueError`` for an id that
-    Gymnasium does not know or an environment whose actions are not a continuous box.
+    ``low + (action + 1) * (high - low) / 2``, with ``-1`` and ``1`` (and anything beyond)
+    mapped to ``low`` and ``high`` exactly, so a saturated policy reaches the bound.
     """
+    scaled = low + (action + 1) * (0.5 * (high - low))
+    return torch.where(action >= 1, high, torch.where(action <= -1, low, scaled))
+
+
+class UnitActionScaling(ActionScaling):
+    """TorchRL's :class:`~torchrl.envs.ActionScaling` to ``[-1, 1]``, saturation-exact.
+
+    The policy-to-env map is :func:`scale_unit_action` (bounds hit exactly), the rest
+    (the ``[-1, 1]`` action spec, the env-to-policy map) is ``ActionScaling``'s.
+
+    Args:
+        spec: the environment's own bounded action spec ``[A]``.
+    """
+
+    def __init__(self, spec: Bounded) -> None:
+        super().__init__()
+        self.register_buffer("env_low", spec.space.low.clone())
+        self.register_buffer("env_high", spec.space.high.clone())
+
+    def _inv_apply_transform(self, action: Tensor) -> Tensor:
+        self._ensure_initialized()
+        self._check_dim(action)
+        low, high = self.env_low.to(action.device), self.env_high.to(action.device)
+        return scale_unit_action(action, low, high)
+
+
+class UnitActionWrapper(gymnasium.ActionWrapper):
+    """A Gymnasium env acting in ``[-1, 1]`` (:func:`scale_unit_action`), for raw rollouts."""
+
+    def __init__(self, env: gymnasium.Env) -> None:
+        super().__init__(env)
+        space = env.action_space
+        self._low, self._high = torch.as_tensor(space.low), torch.as_tensor(space.high)
+        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, space.shape, space.dtype)
+
+    def action(self, action: np.ndarray) -> np.ndarray:
+        unit = torch.as_tensor(np.asarray(action, dtype=self._low.numpy().dtype))
+        return scale_unit_action(unit, self._low, self._high).numpy()
+
+
+def _check_env_id(env_id: str) -> None:
     try:
         gymnasium.spec(env_id)
     except gymnasium.error.Error as error:
         raise ValueError(f"env.id: unknown Gymnasium environment {env_id!r} ({error})") from None
+
+
+def make_gym_env(env_id: str, **make_kwargs: Any) -> gymnasium.Env:
+    """``gymnasium.make(env_id)`` acting in ``[-1, 1]`` (:class:`UnitActionWrapper`).
+
+    The environment the diagnostics step directly; the same action map as :func:`make_env`.
+    """
+    _check_env_id(env_id)
+    env = gymnasium.make(env_id, **make_kwargs)
+    if not isinstance(env.action_space, gymnasium.spaces.Box):
+        env.close()
+        raise ValueError(f"env.id: {env_id!r} has no continuous (Box) action space")
+    return UnitActionWrapper(env)
+
+
+def make_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
+    """A seeded TorchRL ``GymEnv`` acting in ``[-1, 1]``, with float32 observations,
+    episode reward and step count.
+
+    The action spec is ``[-1, 1]``; :class:`UnitActionScaling` maps actions to the
+    environment's bounds. ``terminated`` and ``truncated`` (Gymnasium's time limit) stay
+    separate entries; only ``terminated`` stops bootstrapping in the losses. Raises
+    ``ValueError`` for an id that Gymnasium does not know or an environment whose actions
+    are not a continuous box.
+    """
+    _check_env_id(env_id)
     env = TransformedEnv(
         GymEnv(env_id, **gym_kwargs),
         Compose(DoubleToFloat(), StepCounter(), RewardSum()),
@@ -45,6 +128,7 @@ def make_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
             f"env.id: {env_id!r} has a {type(action_spec).__name__} action space; TQC needs a "
             "continuous (Box) action space"
         )
+    env.append_transform(UnitActionScaling(action_spec))
     env.set_seed(seed)
     return env
 

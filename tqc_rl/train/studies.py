@@ -37,6 +37,12 @@ E_RUNS: tuple[tuple[str, int | None], ...] = (
     ("QTPTD3", 2),
     ("QBTPTD3", 2),
 )
+# Uniformly random env steps before the first update, per variant family (ours: the
+# appendix does not say; docs/studies.md gives the reasons). TD3: its reference code's
+# start_timesteps, which the Q/B/T/P switches of Appendix E modify. SAC: the SAC family of
+# Appendix F changes only TQC's critic target, so it keeps TQC's warm-up (the official
+# PyTorch code's 0). Override with random_steps=N on the command line.
+WARMUP_RANDOM_STEPS = {"td3": 25_000, "sac": 0, "tqc": 0}
 F1_CRITICS = (2, 3, 4, 6)  # ours: N under the min (Figures 14, 15)
 F2_KS = (0.0, 0.25, 0.5, 0.75, 1.0)  # ours: k in [0, 1] (Figures 16, 17)
 F3_CRITICS = (2, 5)  # Figure 18
@@ -73,7 +79,8 @@ def _variant_run(
     """A named variant (``algorithm=variant``) with its own critics, on the paper setting.
 
     Critic widths follow B (3x512, else 2x256), ``M`` is 25 with Q and 1 without, ``d`` is
-    ``drop`` (default: Table 6's) with T and 0 without, ``loss.pooled`` follows P.
+    ``drop`` (default: Table 6's) with T and 0 without, ``loss.pooled`` follows P, and
+    ``random_steps`` is the family's :data:`WARMUP_RANDOM_STEPS`.
     """
     switches = parse_variant(name)
     config = _paper_run(study, environment, label)
@@ -87,6 +94,7 @@ def _variant_run(
         config.loss.top_quantiles_to_drop_per_net = drop
     config.loss.pooled = switches.pooled
     config.loss.k = k
+    config.random_steps = WARMUP_RANDOM_STEPS[switches.family]
     return config
 
 
