@@ -693,9 +693,8 @@ def _choices(known: Sequence[str], what: str):  # noqa: ANN202
         items = [item.strip() for item in text.split(",") if item.strip()]
         unknown = [item for item in items if item not in known]
         if unknown or not items:
-            raise argparse.ArgumentTypeError(
-                f"unknown {what} {', '.join(unknown) or text!r}; known: {', '.join(known)}"
-            )
+            named = ", ".join(unknown) if unknown else repr(text)
+            raise argparse.ArgumentTypeError(f"unknown {what} {named}; known: {', '.join(known)}")
         return list(dict.fromkeys(items))
 
     return parse
