@@ -63,7 +63,11 @@ and the evaluation before it.
     python -m bench.learning [--tasks Hopper-v5,Walker2d-v5,HalfCheetah-v5] [--seeds 0-2]
         [--libs tqc_rl,sb3] [--steps 50000] [--eval-interval 2500] [--eval-episodes 5]
         [--random-steps 10000] [--n-critics 2] [--cells 256,256] [--out ~/runs/learning]
-        [--workers N] [--threads 1] [--plot-only]
+        [--workers N] [--threads 1] [--checkpoint-interval 10000] [--device cpu]
+        [--no-compile] [--plot-only]
+
+``--workers`` defaults to every run of the plan at once; with more processes than cores
+compare ``env_steps_per_cpu_s`` rather than the wall-clock rates.
 """
 
 from __future__ import annotations
@@ -654,7 +658,8 @@ def plot_task(out: Path, task: str, rows: list[list[Any]]) -> None:
         steps = [step for step, _ in next(iter(runs.values()))[:length]]
         returns = np.array([[mean for _, mean in run[:length]] for run in runs.values()])
         mean, std = returns.mean(0), returns.std(0)
-        (line,) = axes.plot(steps, mean, label=f"{lib} ({len(runs)} seed{'s' * (len(runs) > 1)})")
+        label = f"{lib} ({len(runs)} seed{'s' * (len(runs) > 1)}, to step {steps[-1]})"
+        (line,) = axes.plot(steps, mean, label=label)
         axes.fill_between(steps, mean - std, mean + std, alpha=0.2, color=line.get_color())
     axes.set_title(f"{task}: mean +- std over seeds")
     axes.set_xlabel("environment steps")
