@@ -15,7 +15,13 @@ import torch
 from tqc_rl.cli import main
 from tqc_rl.train import Algorithm, TrainingDivergedError, resume, train
 from tqc_rl.train.algorithms import ALGORITHMS, build_tqc, register_algorithm
-from tqc_rl.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from tqc_rl.train.checkpoint import (
+    CheckpointError,
+    file_digest,
+    load_checkpoint,
+    save_checkpoint,
+    write_checksums,
+)
 from tqc_rl.train.config import apply_overrides
 from tqc_rl.train.loop import CHECKPOINT_FILE, EVALUATIONS_FILE
 from tqc_rl.train.recipes import get_recipe
@@ -167,6 +173,7 @@ def test_crafted_checkpoint_is_rejected_without_running_it(tmp_path: Path, capsy
     checkpoint = tmp_path / "run" / CHECKPOINT_FILE
     checkpoint.parent.mkdir(parents=True)
     torch.save({"format": "tqc_rl.checkpoint/1", "step": _Payload(marker)}, checkpoint)
+    write_checksums(checkpoint, [file_digest(checkpoint)])  # past the checksum, to the unpickler
     content = checkpoint.read_bytes()
     with pytest.raises(CheckpointError, match="refusing to load"):
         load_checkpoint(checkpoint)
@@ -191,6 +198,7 @@ def test_bad_checkpoint_on_resume_is_one_line_exit_2(
             checkpoint.write_bytes((straight_run / CHECKPOINT_FILE).read_bytes()[:5000])
         else:
             torch.save({"weights": torch.ones(2)}, checkpoint)
+        write_checksums(checkpoint, [file_digest(checkpoint)])  # the checksum itself matches
     before = sorted(p.name for p in run_dir.rglob("*"))
     assert main(["train", "--resume", str(run_dir)]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -5,15 +5,26 @@ A checkpoint is one ``torch.save`` file of plain containers and tensors, read ba
 holds anything else is rejected. Writes go to a temporary file in the same folder, are
 fsynced, then ``os.replace``-d over the previous checkpoint, so a crash at any moment
 leaves either the old or the new checkpoint, both complete.
+
+Beside each checkpoint, ``<name>.sha256`` (``sha256sum`` format) records its SHA-256, and
+loading refuses a file whose digest it does not list (bit rot, a partial copy) or that has
+none. The record is replaced atomically before the checkpoint, listing the old and the
+new digest, and rewritten with the new one only afterwards, so whichever file a crash
+leaves in place verifies. :func:`file_digest`, :func:`write_checksums` and
+:func:`verify_checksum` apply to any file.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import hashlib
 import os
 import pickle
 import random
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import torch
@@ -27,32 +38,139 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, corrupt, unsafe or not a tqc_rl checkpoint."""
 
 
+class CheckpointWriteError(OSError):
+    """Writing a checkpoint failed (e.g. a full disk); the previous checkpoint is kept."""
+
+
+def _fsync_directory(directory: Path) -> None:
+    descriptor = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
+
+
+def _write_atomically(
+    path: Path,
+    write: Callable[[BinaryIO], object],
+    before_replace: Callable[[Path], None] = lambda temporary: None,
+) -> None:
+    """``write`` a temporary file beside ``path``, fsync it and replace ``path`` with it.
+
+    ``before_replace(temporary)`` runs once the temporary file is on disk. The temporary
+    file is removed when anything fails.
+    """
+    temporary = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(temporary, "wb") as file:
+            write(file)
+            file.flush()
+            os.fsync(file.fileno())
+        before_replace(temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
+    _fsync_directory(path.parent)
+
+
+def file_digest(path: str | Path) -> str:
+    """Hex SHA-256 of the file at ``path``."""
+    with open(path, "rb") as file:
+        return hashlib.file_digest(file, "sha256").hexdigest()
+
+
+def checksum_path(path: str | Path) -> Path:
+    """Where the SHA-256 record of ``path`` is kept: ``<path>.sha256``."""
+    path = Path(path)
+    return path.with_name(f"{path.name}.sha256")
+
+
+def recorded_digests(path: str | Path) -> list[str]:
+    """The digests ``checksum_path(path)`` accepts for ``path`` (empty when it is missing)."""
+    record = checksum_path(path)
+    if not record.is_file():
+        return []
+    return [line.split()[0] for line in record.read_text().splitlines() if line.strip()]
+
+
+def write_checksums(path: str | Path, digests: Sequence[str]) -> None:
+    """Atomically record ``digests`` as the accepted SHA-256 digests of ``path``."""
+    path = Path(path)
+    text = "".join(f"{digest}  {path.name}\n" for digest in digests)
+    _write_atomically(checksum_path(path), lambda file: file.write(text.encode()))
+
+
+def verify_checksum(path: str | Path) -> None:
+    """Raise :class:`CheckpointError` unless ``path``'s SHA-256 is recorded beside it."""
+    path = Path(path)
+    record = checksum_path(path)
+    digests = recorded_digests(path)
+    if not digests:
+        raise CheckpointError(
+            f"cannot verify {path}: its checksum file {record.name} is missing or empty "
+            f"(copy it with the file; `sha256sum {path.name} > {record.name}` in its folder "
+            "trusts the file as it is)"
+        )
+    if file_digest(path) not in digests:
+        raise CheckpointError(
+            f"checksum mismatch: {path} is not the file that was written (its SHA-256 is not "
+            f"the one in {record.name}); it was changed or copied partially"
+        )
+
+
+def _os_error(error: BaseException) -> OSError | None:
+    """The ``OSError`` behind ``error`` (``torch.save`` raises a ``RuntimeError`` for one)."""
+    while error is not None and not isinstance(error, OSError):
+        error = error.__cause__ or error.__context__
+    return error
+
+
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
-    """Atomically write ``state`` (plain containers and tensors) to ``path``."""
+    """Atomically write ``state`` (plain containers and tensors) to ``path``, with its checksum.
+
+    Raises :class:`CheckpointWriteError` naming ``path`` and the reason when the disk is
+    full or another ``OSError`` occurs; the temporary file is removed and the previous
+    checkpoint and its checksum stay valid.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp")
-    with open(temporary, "wb") as file:
-        torch.save({"format": CHECKPOINT_FORMAT, **state}, file)
-        file.flush()
-        os.fsync(file.fileno())
-    os.replace(temporary, path)
-    directory = os.open(path.parent, os.O_RDONLY)
+    digests: list[str] = []
+
+    def record(temporary: Path) -> None:
+        digests.append(file_digest(temporary))
+        write_checksums(path, [*recorded_digests(path), *digests])  # the old file or the new
+
     try:
-        os.fsync(directory)
-    finally:
-        os.close(directory)
+        _write_atomically(
+            path, lambda file: torch.save({"format": CHECKPOINT_FORMAT, **state}, file), record
+        )
+    except BaseException as error:
+        cause = _os_error(error)
+        if cause is None:
+            raise
+        reason = cause.strerror or str(cause)
+        if cause.errno == errno.ENOSPC:
+            reason = "the disk is full (no space left on device)"
+        raise CheckpointWriteError(
+            f"cannot write checkpoint {path}: {reason}; the previous checkpoint is kept"
+        ) from None
+    # The record already accepts the new file; dropping the old digest is tidying only.
+    with contextlib.suppress(OSError):
+        write_checksums(path, digests)
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
     """Read a checkpoint written by :func:`save_checkpoint` without executing any code.
 
     Raises :class:`CheckpointError` when the file is missing, truncated or corrupt, holds
-    objects other than tensors and plain containers, or is not a tqc_rl checkpoint.
+    objects other than tensors and plain containers, or is not a tqc_rl checkpoint, and
+    when its SHA-256 is not the one recorded beside it (:func:`verify_checksum`).
     """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
+    verify_checksum(path)
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as error:
