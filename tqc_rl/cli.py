@@ -21,6 +21,10 @@ COMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+EXIT_RUN_IN_USE = 3  # another process holds a run directory; it was left alone
+EXIT_WRITE_FAILED = 4  # a file could not be written (e.g. a full disk); see the message
+
+
 class UsageError(Exception):
     """Bad command-line input: printed as one line, exit code 2."""
 

@@ -13,7 +13,7 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tqc_rl.cli import UsageError
+from tqc_rl.cli import EXIT_RUN_IN_USE, EXIT_WRITE_FAILED, UsageError
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.config import (
     TrainConfig,
@@ -26,6 +26,7 @@ from tqc_rl.train.env import make_env
 from tqc_rl.train.evaluate import cpu_policy, evaluate_policy
 from tqc_rl.train.loop import (
     EVAL_SEED_OFFSET,
+    RunLockedError,
     TrainingDivergedError,
     TrainResult,
     load_run,
@@ -142,9 +143,11 @@ def train_command(args: argparse.Namespace) -> int:
             if code:
                 return code
         return 0
-    except TrainingDivergedError as error:
+    except (TrainingDivergedError, RunLockedError, OSError) as error:
         print(f"tqc-rl train: {error}", file=sys.stderr)
-        return 1
+        if isinstance(error, TrainingDivergedError):
+            return 1
+        return EXIT_RUN_IN_USE if isinstance(error, RunLockedError) else EXIT_WRITE_FAILED
 
 
 def list_command(args: argparse.Namespace) -> int:

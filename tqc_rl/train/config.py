@@ -15,13 +15,20 @@ import torch
 from tqc_rl.variants import ACTOR_CELLS, VARIANT_NAMES, parse_variant
 
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb")
+NON_FINITE_POLICIES = ("stop", "reset")
 
 
 @dataclass
 class EnvConfig:
-    """The Gymnasium environment (a continuous-action id, e.g. ``Hopper-v5``)."""
+    """The Gymnasium environment (a continuous-action id, e.g. ``Hopper-v5``).
+
+    ``non_finite`` is what a NaN or infinite observation or reward from a step does (an
+    unstable simulator): ``stop`` the run, or ``reset`` the episode, dropping that
+    transition and counting it (``train/non_finite_resets``).
+    """
 
     id: str = "Hopper-v5"
+    non_finite: str = "stop"
 
 
 @dataclass
@@ -311,6 +318,11 @@ def validate_config(config: TrainConfig) -> None:
         raise ValueError(
             f"logging.backend must be one of {', '.join(LOGGER_BACKENDS)}, "
             f"got {config.logging.backend!r}"
+        )
+    if config.env.non_finite not in NON_FINITE_POLICIES:
+        raise ValueError(
+            f"env.non_finite must be one of {', '.join(NON_FINITE_POLICIES)}, "
+            f"got {config.env.non_finite!r}"
         )
     try:
         device = torch.device(config.device)

@@ -82,6 +82,10 @@ class TransitionStream:
         self._episode_actions: list[torch.Tensor] = []
         self.current = self.env.reset()
 
+    def restart(self) -> None:
+        """Abandon the current episode and reset the environment."""
+        self._start_episode()
+
     def step(self, action: torch.Tensor) -> TensorDictBase:
         """Apply ``action`` ``[A]``; return the transition (with its ``"next"`` entry)."""
         transition = self.env.step(self.current.clone(False).set("action", action))

@@ -1,18 +1,22 @@
 """The training loop: one env step, then one gradient update, per iteration.
 
 ``train(config)`` starts a run in a new run directory, ``resume(run_dir)`` continues one
-from its checkpoint; both return a :class:`TrainResult`. :class:`Trainer` holds the
+from its checkpoint; both return a :class:`TrainResult`, and both hold the run
+directory's lock (:func:`hold_run`) while they write it. :class:`Trainer` holds the
 pieces and its :meth:`Trainer.run` is the loop.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
+import os
 import signal
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -59,12 +63,21 @@ CHECKPOINT_FILE = Path("checkpoints") / "checkpoint.pt"
 EVALUATIONS_FILE = "evaluations.csv"
 SUMMARY_FILE = "summary.json"
 METRICS_DIR = "metrics"
+LOCK_FILE = "run.lock"
 EVAL_SEED_OFFSET = 1_000_003  # the eval env's seed is ``seed + EVAL_SEED_OFFSET``
 RESUME_OVERRIDABLE = ("total_steps", "logging.progress_bar")
 
 
 class TrainingDivergedError(RuntimeError):
     """A loss output became NaN or infinite; the last checkpoint is kept."""
+
+
+class NonFiniteTransitionError(TrainingDivergedError):
+    """The environment returned a NaN or infinite observation or reward; nothing was stored."""
+
+
+class RunLockedError(RuntimeError):
+    """Another process holds the run directory (see :func:`hold_run`)."""
 
 
 @dataclass
@@ -85,13 +98,61 @@ class TrainResult:
 
 
 def new_run_dir(config: TrainConfig) -> Path:
-    """``<logging.root>/<recipe>/<timestamp>-seed<k>`` (a suffix keeps it unique)."""
+    """Create ``<logging.root>/<recipe>/<timestamp>-seed<k>`` and return it.
+
+    The directory is made with one exclusive ``mkdir``; when it exists (another run
+    started in the same second) a ``-1``, ``-2``, ... suffix is tried, so no two calls,
+    in any processes, return the same directory.
+    """
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     base = Path(config.logging.root) / config.recipe / f"{stamp}-seed{config.seed}"
-    run_dir, suffix = base, 1
-    while run_dir.exists():
-        run_dir, suffix = base.with_name(f"{base.name}-{suffix}"), suffix + 1
-    return run_dir
+    base.parent.mkdir(parents=True, exist_ok=True)
+    run_dir, suffix = base, 0
+    while True:
+        try:
+            run_dir.mkdir()
+            return run_dir
+        except FileExistsError:
+            suffix += 1
+            run_dir = base.with_name(f"{base.name}-{suffix}")
+
+
+_HELD_RUNS: set[str] = set()  # real paths of the run directories this process holds
+
+
+@contextmanager
+def hold_run(run_dir: str | Path) -> Iterator[None]:
+    """Hold the exclusive lock of ``run_dir`` (created if missing) while the block runs.
+
+    The lock is an ``flock`` on ``run_dir/run.lock``, which holds the owner's pid; the
+    kernel releases it when the process ends, by a crash or ``kill -9`` too. Holding it
+    again in the same process is a no-op. Raises :class:`RunLockedError` when another
+    process holds it.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    key = os.path.realpath(run_dir)
+    if key in _HELD_RUNS:
+        yield
+        return
+    descriptor = os.open(run_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            owner = os.pread(descriptor, 32, 0).decode(errors="replace").strip() or "?"
+            raise RunLockedError(
+                f"{run_dir} is in use by another process (pid {owner}); it is left as it is"
+            ) from None
+        os.ftruncate(descriptor, 0)
+        os.pwrite(descriptor, f"{os.getpid()}\n".encode(), 0)
+        _HELD_RUNS.add(key)
+        try:
+            yield
+        finally:
+            _HELD_RUNS.discard(key)
+    finally:
+        os.close(descriptor)
 
 
 def _make_logger(config: TrainConfig, run_dir: Path) -> Logger:
@@ -147,6 +208,7 @@ class Trainer:
         self.evaluations: list[tuple[int, float, float]] = []
         self.wall_time = 0.0
         self.checkpoint_step: int | None = None
+        self.non_finite_resets = 0  # episodes reset on a non-finite transition (env.non_finite)
         self._metric_sums: TensorDictBase | None = None
         self._metric_count = 0
         # First env step whose update gave a non-finite output (-1: none), kept on the
@@ -173,7 +235,8 @@ class Trainer:
 
         SIGINT and SIGTERM finish the current iteration, save a checkpoint and return
         with ``status="interrupted"``. Raises :class:`TrainingDivergedError` on a
-        non-finite loss output, without saving.
+        non-finite loss output, and :class:`NonFiniteTransitionError` on a non-finite
+        observation or reward with ``env.non_finite="stop"``, without saving.
         """
         config = self.config
         end = config.total_steps if until is None else min(until, config.total_steps)
@@ -190,7 +253,6 @@ class Trainer:
         try:
             while self.step < end and self._stop_signal is None:
                 self._iterate(bar)
-                bar.update(1)
         finally:
             self._advance_wall_time()
             bar.close()
@@ -215,8 +277,11 @@ class Trainer:
             with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
                 action = self.act(self.stream.current.clone(False))["action"]
         transition = self.stream.step(action)
+        if not self._is_finite(transition):
+            return
         self.buffer.add(transition.select(*TRANSITION_KEYS))
         self.step += 1
+        bar.update(1)
         if transition["next", "done"].any():
             self.logger.log_scalar(
                 "train/episode_return", transition["next", "episode_reward"].item(), self.step
@@ -237,6 +302,33 @@ class Trainer:
             self._evaluate(bar)
         if self.step % config.checkpoint.interval == 0:
             self.save_checkpoint()
+
+    def _is_finite(self, transition: TensorDictBase) -> bool:
+        """Whether the step's observation and reward are finite (CPU tensors: no device sync).
+
+        When not, raise :class:`NonFiniteTransitionError` (``env.non_finite="stop"``) or
+        reset the episode and count it (``"reset"``); the transition is not stored.
+        """
+        observation, reward = transition["next", "observation"], transition["next", "reward"]
+        if torch.cat([observation.flatten(), reward.flatten()]).isfinite().all():
+            return True
+        key = "reward" if observation.isfinite().all() else "observation"
+        if self.config.env.non_finite == "stop":
+            raise NonFiniteTransitionError(
+                f"non-finite {key} from {self.config.env.id} at env step {self.step + 1}; "
+                f"stopped before storing it, {self._last_checkpoint()}"
+            )
+        self.non_finite_resets += 1
+        self.logger.log_scalar("train/non_finite_resets", self.non_finite_resets, self.step)
+        self.stream.restart()
+        return False
+
+    def _last_checkpoint(self) -> str:
+        """Where the last good checkpoint is, for error messages."""
+        step = self.checkpoint_step
+        if step is None:
+            return "no checkpoint had been saved yet"
+        return f"the last good checkpoint is {self.checkpoint_path} (env step {step})"
 
     def _advance_wall_time(self) -> None:
         """Add the time since the last call (or since :meth:`run` started) to ``wall_time``."""
@@ -263,12 +355,9 @@ class Trainer:
         name = next(key for key, value in self._metric_sums.items(True, True)
                     if not value.isfinite().all())  # fmt: skip
         name = "/".join(name) if isinstance(name, tuple) else name
-        kept = (
-            f"the last good checkpoint is {self.checkpoint_path} (env step {self.checkpoint_step})"
-            if self.checkpoint_step is not None
-            else "no checkpoint had been saved yet"
+        raise TrainingDivergedError(
+            f"non-finite {name} at env step {step}; stopped, {self._last_checkpoint()}"
         )
-        raise TrainingDivergedError(f"non-finite {name} at env step {step}; stopped, {kept}")
 
     def _log_training(self, bar: tqdm) -> None:
         """Log the loss outputs averaged since the last log, and the throughput."""
@@ -339,6 +428,7 @@ class Trainer:
             "metric_count": self._metric_count,
             "evaluations": [list(item) for item in self.evaluations],
             "wall_time": self.wall_time,
+            "non_finite_resets": self.non_finite_resets,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -357,6 +447,7 @@ class Trainer:
         lines = "".join(f"{s},{m!r},{d!r}\n" for s, m, d in self.evaluations)
         (self.run_dir / EVALUATIONS_FILE).write_text(lines)
         self.wall_time = state["wall_time"]
+        self.non_finite_resets = state["non_finite_resets"]
         set_rng_state(state["rng"])
 
     def save_checkpoint(self) -> None:
@@ -384,6 +475,7 @@ class Trainer:
                 "evaluations": len(self.evaluations),
                 "last_evaluation": list(self.evaluations[-1]) if self.evaluations else None,
                 "wall_time_s": self.wall_time,
+                "non_finite_resets": self.non_finite_resets,
                 "config": config_to_dict(self.config),
             },
         )
@@ -397,15 +489,19 @@ class Trainer:
 
 
 def train(config: TrainConfig, run_dir: str | Path | None = None) -> TrainResult:
-    """Start a run of ``config`` in ``run_dir`` (default: :func:`new_run_dir`)."""
+    """Start a run of ``config`` in ``run_dir`` (default: :func:`new_run_dir`).
+
+    Raises :class:`RunLockedError` when another process holds ``run_dir``.
+    """
     validate_config(config)
     run_dir = new_run_dir(config) if run_dir is None else Path(run_dir)
-    trainer = Trainer(config, run_dir)
-    try:
-        _write_json(run_dir / CONFIG_FILE, config_to_dict(config))
-        return trainer.run()
-    finally:
-        trainer.close()
+    with hold_run(run_dir):
+        trainer = Trainer(config, run_dir)
+        try:
+            _write_json(run_dir / CONFIG_FILE, config_to_dict(config))
+            return trainer.run()
+        finally:
+            trainer.close()
 
 
 def load_run(run_dir: str | Path, overrides: Sequence[str] = ()) -> tuple[TrainConfig, dict]:
@@ -437,12 +533,17 @@ def load_run(run_dir: str | Path, overrides: Sequence[str] = ()) -> tuple[TrainC
 
 
 def resume(run_dir: str | Path, overrides: Sequence[str] = ()) -> TrainResult:
-    """Continue the run in ``run_dir`` from its checkpoint (see :func:`load_run`)."""
+    """Continue the run in ``run_dir`` from its checkpoint (see :func:`load_run`).
+
+    Raises :class:`RunLockedError`, before changing anything, when another process holds
+    ``run_dir``.
+    """
     config, state = load_run(run_dir, overrides)
-    trainer = Trainer(config, Path(run_dir))
-    try:
-        trainer.load_state_dict(state)
-        _write_json(trainer.run_dir / CONFIG_FILE, config_to_dict(config))
-        return trainer.run()
-    finally:
-        trainer.close()
+    with hold_run(run_dir):
+        trainer = Trainer(config, Path(run_dir))
+        try:
+            trainer.load_state_dict(state)
+            _write_json(trainer.run_dir / CONFIG_FILE, config_to_dict(config))
+            return trainer.run()
+        finally:
+            trainer.close()
