@@ -7,7 +7,7 @@ import signal
 import sys
 from pathlib import Path
 
-from tqc_rl.cli import UsageError
+from tqc_rl.cli import EXIT_RUN_IN_USE, UsageError
 from tqc_rl.sweep.plan import (
     check_existing,
     expand_sweep,
@@ -93,13 +93,16 @@ def sweep_command(args: argparse.Namespace) -> int:
     print(table)
     print(f"wrote {directory / TABLE_FILE}" + "".join(f", {path}" for path in plots))
     print(f"{len(outcome.completed)} completed, {len(outcome.skipped)} already finished, "
-          f"{len(outcome.failed)} failed, {len(outcome.interrupted)} left to resume")  # fmt: skip
+          f"{len(outcome.failed)} failed, {len(outcome.interrupted)} left to resume, "
+          f"{len(outcome.in_use)} in use by another process")  # fmt: skip
     for run_dir, error in outcome.failed.items():
         print(f"failed: {run_dir}: {error}", file=sys.stderr)
     if outcome.signal_number is not None:
         print("interrupted; re-launch the same command to resume", file=sys.stderr)
         return 128 + outcome.signal_number
-    return 1 if outcome.failed else 0
+    if outcome.failed:
+        return 1
+    return EXIT_RUN_IN_USE if outcome.in_use else 0
 
 
 def sweep_status_command(args: argparse.Namespace) -> int:

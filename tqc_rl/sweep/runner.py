@@ -4,7 +4,9 @@ Ray is an optional extra, imported only when a sweep starts (:func:`import_ray`)
 run is one task declaring ``num_cpus=cpus_per_run`` and ``num_gpus=gpus_per_run``; Ray
 places it on a node with those resources free. The driver retries a failed task (an
 exception in the run, or a crashed worker) ``retries`` times, resuming from the run's
-checkpoint when there is one.
+checkpoint when there is one. A task holds its run directory's lock
+(:func:`tqc_rl.train.loop.hold_run`); a run that another process holds (a second sweep
+on the same results) is skipped and reported as ``in use``, its files untouched.
 SIGINT or SIGTERM to the driver cancels the tasks gracefully: Ray delivers the
 cancellation to each worker as SIGINT, the training loop saves a checkpoint and returns
 ``interrupted``, and a re-launch resumes from there.
@@ -30,7 +32,15 @@ from tqdm import tqdm
 from tqc_rl.sweep.plan import SweepRun
 from tqc_rl.sweep.results import ERROR_FILE, RUNNING_FILE, RunState, run_state, write_json
 from tqc_rl.train.config import config_from_dict, config_to_dict
-from tqc_rl.train.loop import CHECKPOINT_FILE, SUMMARY_FILE
+from tqc_rl.train.loop import (
+    CHECKPOINT_FILE,
+    LOCK_FILE,
+    SUMMARY_FILE,
+    RunLockedError,
+    hold_run,
+    resume,
+    train,
+)
 
 RAY_INSTALL_HINT = 'tqc-rl sweep needs Ray: pip install "tqc-rl[ray]" (or "ray[default]")'
 CANCEL_GRACE_S = 120.0  # how long interrupted tasks may take to save their checkpoints
@@ -49,21 +59,33 @@ def import_ray() -> Any:
 def execute_run(run_dir: str, config: dict[str, Any], cpus: int, attempt: int) -> dict[str, Any]:
     """Body of one Ray task: finish the run in ``run_dir`` and report how it ended.
 
-    Resumes from the checkpoint when there is one; otherwise starts afresh in an emptied
-    ``run_dir``. A ``sweep_running.json`` marker is held while it runs.
+    Holds the run directory's lock throughout, and reports ``in_use`` without touching
+    the directory when another process holds it. Resumes from the checkpoint when there
+    is one; otherwise starts afresh in an emptied ``run_dir``. A ``sweep_running.json``
+    marker is held while it runs.
     """
     import torch
 
-    from tqc_rl.train.loop import resume, train
-
     torch.set_num_threads(cpus)
     directory = Path(run_dir)
+    try:
+        with hold_run(directory):
+            return _finish_run(directory, config, attempt)
+    except RunLockedError as error:
+        return {"status": "in_use", "host": socket.gethostname(), "error": str(error)}
+
+
+def _finish_run(directory: Path, config: dict[str, Any], attempt: int) -> dict[str, Any]:
+    """:func:`execute_run` once the lock of ``directory`` is held."""
     if run_state(directory) is RunState.COMPLETED:
         return {"status": "completed", "host": socket.gethostname()}
     resumed = (directory / CHECKPOINT_FILE).is_file()
-    if not resumed and directory.exists():
-        shutil.rmtree(directory)  # leftovers of a start that saved no checkpoint
-    directory.mkdir(parents=True, exist_ok=True)
+    if not resumed:  # remove the leftovers of a start that saved no checkpoint
+        for entry in directory.iterdir():
+            if entry.is_dir():
+                shutil.rmtree(entry)
+            elif entry.name != LOCK_FILE:
+                entry.unlink()
     (directory / ERROR_FILE).unlink(missing_ok=True)
     marker = directory / RUNNING_FILE
     write_json(marker, {"host": socket.gethostname(), "pid": os.getpid(), "attempt": attempt,
@@ -82,6 +104,7 @@ class SweepOutcome:
     completed: list[Path] = field(default_factory=list)
     skipped: list[Path] = field(default_factory=list)
     interrupted: list[Path] = field(default_factory=list)
+    in_use: list[Path] = field(default_factory=list)
     failed: dict[Path, str] = field(default_factory=dict)
     signal_number: int | None = None
 
@@ -218,6 +241,9 @@ class _Driver:
                                "not visible here: is the results directory shared?")  # fmt: skip
             self.outcome.completed.append(run.run_dir)
             self.bar.update(1)
+        elif report["status"] == "in_use":
+            self.outcome.in_use.append(run.run_dir)
+            self.bar.write(f"skipped: {report['error']}")
         elif not cancelled and attempt <= self.retries:  # a signal from outside the sweep
             self.queue.appendleft((run, attempt + 1))
         else:
