@@ -1,9 +1,9 @@
 """The training loop: one env step, then one gradient update, per iteration.
 
 ``train(config)`` starts a run in a new run directory, ``resume(run_dir)`` continues one
-from its checkpoint; both return a :class:`TrainResult`, and both hold the run
-directory's lock (:func:`hold_run`) while they write it. :class:`Trainer` holds the
-pieces and its :meth:`Trainer.run` is the loop.
+from its checkpoint; both return a :class:`TrainResult`. :class:`Trainer` holds the
+pieces, and the run directory's lock (:func:`hold_run`), and its :meth:`Trainer.run` is
+the loop.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import signal
 import threading
 import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -180,13 +180,14 @@ class Trainer:
     training and evaluation environments (the evaluation env is seeded with
     ``seed + EVAL_SEED_OFFSET``), the algorithm from the registry, the replay buffer on
     ``config.device`` and the logger. Bad config values raise ``ValueError`` before
-    anything is written to ``run_dir``.
+    anything is written to ``run_dir``; ``None`` creates a new one (:func:`new_run_dir`)
+    once the pieces are built. The run directory's lock is held until :meth:`close`
+    (:class:`RunLockedError` when another process holds it).
     """
 
-    def __init__(self, config: TrainConfig, run_dir: Path) -> None:
+    def __init__(self, config: TrainConfig, run_dir: Path | None = None) -> None:
         validate_config(config)
         self.config = config
-        self.run_dir = Path(run_dir)
         self.device = torch.device(config.device)
         if config.num_threads:
             torch.set_num_threads(config.num_threads)
@@ -215,8 +216,14 @@ class Trainer:
         # training device so that the per-step check needs no host synchronisation.
         self._non_finite_step = torch.tensor(-1, device=self.device)
         self._stop_signal: int | None = None
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self.logger = _make_logger(config, self.run_dir)
+        self.run_dir = new_run_dir(config) if run_dir is None else Path(run_dir)
+        self._lock = ExitStack()
+        self._lock.enter_context(hold_run(self.run_dir))
+        try:
+            self.logger = _make_logger(config, self.run_dir)
+        except BaseException:
+            self._lock.close()
+            raise
         self._rate_mark = (time.perf_counter(), 0, 0)  # (time, step, updates)
         self._clock = time.perf_counter()  # wall_time counts up to here
 
@@ -484,8 +491,10 @@ class Trainer:
         return TrainResult(self.run_dir, status, self.step, self.final_score(), self._stop_signal)
 
     def close(self) -> None:
+        """Close the environments and release the run directory."""
         self.env.close()
         self.eval_env.close()
+        self._lock.close()
 
 
 def train(config: TrainConfig, run_dir: str | Path | None = None) -> TrainResult:
@@ -494,14 +503,12 @@ def train(config: TrainConfig, run_dir: str | Path | None = None) -> TrainResult
     Raises :class:`RunLockedError` when another process holds ``run_dir``.
     """
     validate_config(config)
-    run_dir = new_run_dir(config) if run_dir is None else Path(run_dir)
-    with hold_run(run_dir):
-        trainer = Trainer(config, run_dir)
-        try:
-            _write_json(run_dir / CONFIG_FILE, config_to_dict(config))
-            return trainer.run()
-        finally:
-            trainer.close()
+    trainer = Trainer(config, run_dir)
+    try:
+        _write_json(trainer.run_dir / CONFIG_FILE, config_to_dict(config))
+        return trainer.run()
+    finally:
+        trainer.close()
 
 
 def load_run(run_dir: str | Path, overrides: Sequence[str] = ()) -> tuple[TrainConfig, dict]:
@@ -539,11 +546,10 @@ def resume(run_dir: str | Path, overrides: Sequence[str] = ()) -> TrainResult:
     ``run_dir``.
     """
     config, state = load_run(run_dir, overrides)
-    with hold_run(run_dir):
-        trainer = Trainer(config, Path(run_dir))
-        try:
-            trainer.load_state_dict(state)
-            _write_json(trainer.run_dir / CONFIG_FILE, config_to_dict(config))
-            return trainer.run()
-        finally:
-            trainer.close()
+    trainer = Trainer(config, Path(run_dir))
+    try:
+        trainer.load_state_dict(state)
+        _write_json(trainer.run_dir / CONFIG_FILE, config_to_dict(config))
+        return trainer.run()
+    finally:
+        trainer.close()
