@@ -8,7 +8,9 @@
 | a NaN/Inf observation or reward     | stop before storing it (or reset and count)     | 1    |
 | a checkpoint changed after writing  | refused with one line                           | 2    |
 | a crash between file and checksum   | the file in place verifies                      | -    |
-| kill -9, SIGTERM, a NaN loss        | in test_train_resume.py                         |      |
+| kill -9, a crash during a write     | the steps since the last checkpoint, exactly    | -    |
+| SIGTERM                             | nothing: a checkpoint is saved                  | 143  |
+| a NaN loss, a bad checkpoint file   | in test_train_resume.py                         | 1, 2 |
 """
 
 from __future__ import annotations
@@ -19,8 +21,10 @@ import json
 import multiprocessing
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from datetime import datetime
@@ -28,7 +32,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_train_resume import TINY, tiny_config
+from test_train_resume import TINY, TOTAL, compare_with_straight, tiny_config
 
 from tqc_rl.cli import EXIT_RUN_IN_USE, EXIT_WRITE_FAILED, main
 from tqc_rl.sweep.runner import execute_run
@@ -404,3 +408,67 @@ def test_a_crash_between_file_and_checksum_leaves_a_verified_checkpoint(
     assert len(recorded_digests(path)) == 2  # the old and the new digest
     expected = 1 if crash_at == "before replacing the file" else 2
     assert load_checkpoint(path)["step"] == expected
+
+
+# ------------------------------------------------------------- kill -9, SIGTERM
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``TOTAL`` steps in one go, the reference of the kill -9 test."""
+    root = tmp_path_factory.mktemp("straight")
+    return train(tiny_config(root), run_dir=root / "run").run_dir
+
+
+def test_kill_9_then_resume_matches_straight_run(straight: Path, tmp_path: Path) -> None:
+    command = [TQC_RL, "train", "quick", *TINY]
+    command += [f"logging.root={tmp_path}", "total_steps=100000"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    try:
+        while not list(tmp_path.glob(f"quick/*/{CHECKPOINT_FILE}")):
+            assert process.poll() is None, process.stderr.read().decode()[-2000:]
+            assert time.monotonic() < deadline, "no checkpoint within 120 s"
+            time.sleep(0.05)
+        time.sleep(0.1)  # let it run on past the checkpoint
+        assert process.poll() is None
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+    finally:
+        if process.poll() is None:
+            process.kill()
+    (run_dir,) = tmp_path.glob("quick/*")
+    step = load_checkpoint(run_dir / CHECKPOINT_FILE)["step"]
+    assert 100 <= step < TOTAL
+    assert main(["train", "--resume", str(run_dir), f"total_steps={TOTAL}"]) == 0
+    compare_with_straight(straight, run_dir)
+
+
+def test_sigterm_saves_a_checkpoint_and_exits_cleanly(tmp_path: Path) -> None:
+    command = [TQC_RL, "train", "quick", *TINY]
+    command += [f"logging.root={tmp_path}", "total_steps=100000", "checkpoint.interval=100000"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while not list(tmp_path.glob("quick/*/metrics/scalars/train/loss_qvalue.csv")):
+        assert process.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    process.send_signal(signal.SIGTERM)
+    out, err = process.communicate(timeout=60)
+    assert process.returncode == 128 + signal.SIGTERM, err.decode()[-2000:]
+    assert b"Traceback" not in err
+    assert b"resume with: tqc-rl train --resume" in out
+    (run_dir,) = tmp_path.glob("quick/*")
+    assert load_checkpoint(run_dir / CHECKPOINT_FILE)["step"] >= 50
+
+
+def test_interrupted_write_keeps_the_previous_checkpoint(tmp_path: Path, monkeypatch) -> None:
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint(path, {"step": 1, "weights": torch.ones(3)})
+
+    def crash(fd: int) -> None:
+        raise OSError("simulated crash during the write")
+
+    monkeypatch.setattr(os, "fsync", crash)
+    with pytest.raises(OSError, match="simulated crash"):
+        save_checkpoint(path, {"step": 2, "weights": torch.zeros(3)})
+    monkeypatch.undo()
+    state = load_checkpoint(path)
+    assert state["step"] == 1 and torch.equal(state["weights"], torch.ones(3))

@@ -1,12 +1,8 @@
-"""Checkpoints: exact resume, kill -9, atomic writes, unsafe files, NaN stops."""
+"""Checkpoints: exact resume, unsafe files, NaN stops (kill -9 and SIGTERM: test_faults.py)."""
 
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -19,7 +15,6 @@ from tqc_rl.train.checkpoint import (
     CheckpointError,
     file_digest,
     load_checkpoint,
-    save_checkpoint,
     write_checksums,
 )
 from tqc_rl.train.config import apply_overrides
@@ -27,7 +22,6 @@ from tqc_rl.train.loop import CHECKPOINT_FILE, EVALUATIONS_FILE
 from tqc_rl.train.recipes import get_recipe
 
 TOTAL = 300
-TQC_RL = str(Path(sys.executable).with_name("tqc-rl"))  # the console script
 TINY = [
     "networks.actor_cells=16,16",
     "networks.critic_cells=16,16",
@@ -100,62 +94,6 @@ def test_half_then_resume_is_bitwise_identical(straight_run: Path, tmp_path: Pat
     result = resume(tmp_path / "run", [f"total_steps={TOTAL}"])
     assert result.status == "completed" and result.step == TOTAL
     compare_with_straight(straight_run, tmp_path / "run")
-
-
-def test_kill_9_then_resume_matches_straight_run(straight_run: Path, tmp_path: Path) -> None:
-    command = [TQC_RL, "train", "quick", *TINY]
-    command += [f"logging.root={tmp_path}", "total_steps=100000"]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
-    try:
-        while not list(tmp_path.glob(f"quick/*/{CHECKPOINT_FILE}")):
-            assert process.poll() is None, process.stderr.read().decode()[-2000:]
-            assert time.monotonic() < deadline, "no checkpoint within 120 s"
-            time.sleep(0.05)
-        time.sleep(0.1)  # let it run on past the checkpoint
-        assert process.poll() is None
-        process.send_signal(signal.SIGKILL)
-        process.wait()
-    finally:
-        if process.poll() is None:
-            process.kill()
-    (run_dir,) = tmp_path.glob("quick/*")
-    step = load_checkpoint(run_dir / CHECKPOINT_FILE)["step"]
-    assert 100 <= step < TOTAL
-    assert main(["train", "--resume", str(run_dir), f"total_steps={TOTAL}"]) == 0
-    compare_with_straight(straight_run, run_dir)
-
-
-def test_sigterm_saves_a_checkpoint_and_exits_cleanly(tmp_path: Path) -> None:
-    command = [TQC_RL, "train", "quick", *TINY]
-    command += [f"logging.root={tmp_path}", "total_steps=100000", "checkpoint.interval=100000"]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
-    while not list(tmp_path.glob("quick/*/metrics/scalars/train/loss_qvalue.csv")):
-        assert process.poll() is None and time.monotonic() < deadline
-        time.sleep(0.05)
-    process.send_signal(signal.SIGTERM)
-    out, err = process.communicate(timeout=60)
-    assert process.returncode == 128 + signal.SIGTERM, err.decode()[-2000:]
-    assert b"Traceback" not in err
-    assert b"resume with: tqc-rl train --resume" in out
-    (run_dir,) = tmp_path.glob("quick/*")
-    assert load_checkpoint(run_dir / CHECKPOINT_FILE)["step"] >= 50
-
-
-def test_interrupted_write_keeps_the_previous_checkpoint(tmp_path: Path, monkeypatch) -> None:
-    path = tmp_path / "checkpoint.pt"
-    save_checkpoint(path, {"step": 1, "weights": torch.ones(3)})
-
-    def crash(fd: int) -> None:
-        raise OSError("simulated crash during the write")
-
-    monkeypatch.setattr(os, "fsync", crash)
-    with pytest.raises(OSError, match="simulated crash"):
-        save_checkpoint(path, {"step": 2, "weights": torch.zeros(3)})
-    monkeypatch.undo()
-    state = load_checkpoint(path)
-    assert state["step"] == 1 and torch.equal(state["weights"], torch.ones(3))
 
 
 class _Payload:
