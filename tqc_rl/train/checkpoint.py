@@ -35,7 +35,7 @@ CHECKPOINT_FORMAT = "tqc_rl.checkpoint/1"
 
 
 class CheckpointError(ValueError):
-    """A checkpoint is missing, corrupt, unsafe or not a tqc_rl checkpoint."""
+    """A checkpoint is missing, corrupt, unverified, unsafe or not a tqc_rl checkpoint."""
 
 
 class CheckpointWriteError(OSError):
