@@ -12,7 +12,12 @@ from torchrl.data import Bounded
 from tqc_rl import TQCLoss, make_actor, make_critic
 from tqc_rl.cli import main
 from tqc_rl.objectives import EnsembleSACLoss, auto_target_entropy
-from tqc_rl.train.checkpoint import CheckpointError, load_checkpoint
+from tqc_rl.train.checkpoint import (
+    CheckpointError,
+    file_digest,
+    load_checkpoint,
+    write_checksums,
+)
 from tqc_rl.train.config import apply_overrides
 from tqc_rl.train.env import UnitActionWrapper, make_env, make_gym_env, scale_unit_action
 from tqc_rl.train.loop import CHECKPOINT_FILE, Trainer
@@ -148,6 +153,7 @@ def test_checkpoint_of_an_older_action_space_is_refused(tmp_path: Path, capsys) 
     checkpoint = tmp_path / "run" / CHECKPOINT_FILE
     checkpoint.parent.mkdir(parents=True)
     torch.save({"format": "tqc_rl.checkpoint/1", "step": 300}, checkpoint)
+    write_checksums(checkpoint, [file_digest(checkpoint)])  # an intact file, of the old format
     content = checkpoint.read_bytes()
     with pytest.raises(CheckpointError, match=r"acts in \[-1, 1\]"):
         load_checkpoint(checkpoint)

@@ -1,12 +1,8 @@
-"""Checkpoints: exact resume, kill -9, atomic writes, unsafe files, NaN stops."""
+"""Checkpoints: exact resume, unsafe files, NaN stops (kill -9 and SIGTERM: test_faults.py)."""
 
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -18,15 +14,15 @@ from tqc_rl.train.algorithms import ALGORITHMS, build_tqc, register_algorithm
 from tqc_rl.train.checkpoint import (
     CHECKPOINT_FORMAT,
     CheckpointError,
+    file_digest,
     load_checkpoint,
-    save_checkpoint,
+    write_checksums,
 )
 from tqc_rl.train.config import apply_overrides
 from tqc_rl.train.loop import CHECKPOINT_FILE, EVALUATIONS_FILE
 from tqc_rl.train.recipes import get_recipe
 
 TOTAL = 300
-TQC_RL = str(Path(sys.executable).with_name("tqc-rl"))  # the console script
 TINY = [
     "networks.actor_cells=16,16",
     "networks.critic_cells=16,16",
@@ -101,62 +97,6 @@ def test_half_then_resume_is_bitwise_identical(straight_run: Path, tmp_path: Pat
     compare_with_straight(straight_run, tmp_path / "run")
 
 
-def test_kill_9_then_resume_matches_straight_run(straight_run: Path, tmp_path: Path) -> None:
-    command = [TQC_RL, "train", "quick", *TINY]
-    command += [f"logging.root={tmp_path}", "total_steps=100000"]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
-    try:
-        while not list(tmp_path.glob(f"quick/*/{CHECKPOINT_FILE}")):
-            assert process.poll() is None, process.stderr.read().decode()[-2000:]
-            assert time.monotonic() < deadline, "no checkpoint within 120 s"
-            time.sleep(0.05)
-        time.sleep(0.1)  # let it run on past the checkpoint
-        assert process.poll() is None
-        process.send_signal(signal.SIGKILL)
-        process.wait()
-    finally:
-        if process.poll() is None:
-            process.kill()
-    (run_dir,) = tmp_path.glob("quick/*")
-    step = load_checkpoint(run_dir / CHECKPOINT_FILE)["step"]
-    assert 100 <= step < TOTAL
-    assert main(["train", "--resume", str(run_dir), f"total_steps={TOTAL}"]) == 0
-    compare_with_straight(straight_run, run_dir)
-
-
-def test_sigterm_saves_a_checkpoint_and_exits_cleanly(tmp_path: Path) -> None:
-    command = [TQC_RL, "train", "quick", *TINY]
-    command += [f"logging.root={tmp_path}", "total_steps=100000", "checkpoint.interval=100000"]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
-    while not list(tmp_path.glob("quick/*/metrics/scalars/train/loss_qvalue.csv")):
-        assert process.poll() is None and time.monotonic() < deadline
-        time.sleep(0.05)
-    process.send_signal(signal.SIGTERM)
-    out, err = process.communicate(timeout=60)
-    assert process.returncode == 128 + signal.SIGTERM, err.decode()[-2000:]
-    assert b"Traceback" not in err
-    assert b"resume with: tqc-rl train --resume" in out
-    (run_dir,) = tmp_path.glob("quick/*")
-    assert load_checkpoint(run_dir / CHECKPOINT_FILE)["step"] >= 50
-
-
-def test_interrupted_write_keeps_the_previous_checkpoint(tmp_path: Path, monkeypatch) -> None:
-    path = tmp_path / "checkpoint.pt"
-    save_checkpoint(path, {"step": 1, "weights": torch.ones(3)})
-
-    def crash(fd: int) -> None:
-        raise OSError("simulated crash during the write")
-
-    monkeypatch.setattr(os, "fsync", crash)
-    with pytest.raises(OSError, match="simulated crash"):
-        save_checkpoint(path, {"step": 2, "weights": torch.zeros(3)})
-    monkeypatch.undo()
-    state = load_checkpoint(path)
-    assert state["step"] == 1 and torch.equal(state["weights"], torch.ones(3))
-
-
 class _Payload:
     """Unpickling this runs ``os.system`` (what a crafted checkpoint would do)."""
 
@@ -167,11 +107,23 @@ class _Payload:
         return (os.system, (f"touch {self.marker}",))
 
 
+def test_checkpoint_holds_only_the_filled_part_of_the_replay(tmp_path: Path) -> None:
+    """100 of 100 000 slots filled: the file is far smaller than the storage's capacity."""
+    config = tiny_config(tmp_path, "replay.capacity=100000", "total_steps=100")
+    run_dir = train(config, run_dir=tmp_path / "run").run_dir
+    state = load_checkpoint(run_dir / CHECKPOINT_FILE)
+    observations = state["replay_buffer"]["_storage"]["_storage"]["observation"]
+    assert observations.shape == (100, 11)
+    capacity_bytes = 100_000 * 11 * 4  # one capacity-sized observation tensor alone
+    assert (run_dir / CHECKPOINT_FILE).stat().st_size < capacity_bytes / 10
+
+
 def test_crafted_checkpoint_is_rejected_without_running_it(tmp_path: Path, capsys) -> None:
     marker = tmp_path / "pwned"
     checkpoint = tmp_path / "run" / CHECKPOINT_FILE
     checkpoint.parent.mkdir(parents=True)
     torch.save({"format": "tqc_rl.checkpoint/1", "step": _Payload(marker)}, checkpoint)
+    write_checksums(checkpoint, [file_digest(checkpoint)])  # past the checksum, to the unpickler
     content = checkpoint.read_bytes()
     with pytest.raises(CheckpointError, match="refusing to load"):
         load_checkpoint(checkpoint)
@@ -196,6 +148,7 @@ def test_bad_checkpoint_on_resume_is_one_line_exit_2(
             checkpoint.write_bytes((straight_run / CHECKPOINT_FILE).read_bytes()[:5000])
         else:
             torch.save({"weights": torch.ones(2)}, checkpoint)
+        write_checksums(checkpoint, [file_digest(checkpoint)])  # the checksum itself matches
     before = sorted(p.name for p in run_dir.rglob("*"))
     assert main(["train", "--resume", str(run_dir)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
