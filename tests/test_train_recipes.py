@@ -122,14 +122,20 @@ def test_plot_and_eval_commands(smoke_runs: dict[str, Path], tmp_path: Path, cap
     assert -2000 < mean < 0  # Pendulum returns are negative
 
 
-def test_eval_video_records_or_says_why_not(smoke_runs: dict[str, Path], capsys) -> None:
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="GLFW needs X11 or Wayland")
+def test_eval_video_says_in_one_line_when_the_backend_is_unavailable(
+    smoke_runs: dict[str, Path], capsys, monkeypatch
+) -> None:
+    """The rendering path: tests/test_logging_video.py."""
     run_dir = smoke_runs["hopper"]
-    code = main(["eval", str(run_dir), "--episodes", "1", "--video"])
-    err = capsys.readouterr().err.strip().splitlines()
-    if code == 0:
-        assert (run_dir / "videos" / "eval.gif").stat().st_size > 0
-    else:
-        assert code == 1 and len(err) == 1 and "no video: Hopper-v5 cannot render here" in err[0]
+    monkeypatch.setenv("MUJOCO_GL", "glfw")  # GLFW needs a display
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert main(["eval", str(run_dir), "--episodes", "1", "--video"]) == 1
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("tqc-rl eval: no video: Hopper-v5 cannot render here with MUJOCO_GL=")
+    assert "MUJOCO_GL=glfw (" in line and "MUJOCO_GL=egl" in line and "libegl-mesa0" in line
+    assert not (run_dir / "videos" / "eval.mp4").exists()
 
 
 def test_tensorboard_backend_writes_events(tmp_path: Path) -> None:

@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import ctypes.util
 import json
+import os
 import sys
-from collections.abc import Sequence
+import warnings
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import imageio
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from tqc_rl.cli import UsageError
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
@@ -89,7 +94,10 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("run_dir", metavar="RUN_DIR")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument(
-        "--video", action="store_true", help="also record one episode (needs a MuJoCo GL backend)"
+        "--video",
+        action="store_true",
+        help="also record the first evaluation episode to RUN_DIR/videos/eval.mp4 (MuJoCo "
+        "environments need an OpenGL backend: docs/training.md)",
     )
     parser.set_defaults(handler=eval_command)
 
@@ -195,25 +203,99 @@ def eval_command(args: argparse.Namespace) -> int:
 def _record_video(
     config: TrainConfig, policy: TensorDictModuleBase, device: torch.device, run_dir: Path
 ) -> int:
-    """Record one deterministic episode to ``RUN_DIR/videos/eval.gif`` if GL rendering works."""
-    try:
-        env = make_env(config.env.id, seed=config.seed, from_pixels=True, pixels_only=False)
-        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            rollout = env.rollout(
-                1_000_000_000, policy=cpu_policy(policy, device), break_when_any_done=True
+    """Record one deterministic episode to ``RUN_DIR/videos/eval.mp4`` if rendering works.
+
+    The episode is the first evaluation episode (same seed). The MP4 (H.264, through
+    imageio-ffmpeg's own ffmpeg) holds the reset state and the state after each step, at
+    the environment's ``render_fps`` (real time). Without a display and with ``MUJOCO_GL``
+    unset, MuJoCo renders headless (:func:`_headless_gl_backend`). Where rendering fails,
+    one line says why and the command returns 1.
+    """
+    chosen = _headless_gl_backend()
+    if chosen is not None:
+        os.environ["MUJOCO_GL"] = chosen  # read when the first frame creates the GL context
+    path = run_dir / "videos" / "eval.mp4"
+    env = None
+    # GLFW reports a missing display as warnings before the error: kept for the message.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            env = make_env(
+                config.env.id, seed=config.seed + EVAL_SEED_OFFSET, render_mode="rgb_array"
             )
-        env.close()
-    except Exception as error:  # renderers raise many types when no GL context exists
-        message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        print(
-            f"tqc-rl eval: no video: {config.env.id} cannot render here ({message}); MuJoCo "
-            "environments need an OpenGL backend: MUJOCO_GL=egl (GPU) or MUJOCO_GL=osmesa "
-            "(CPU) with that library installed",
-            file=sys.stderr,
-        )
-        return 1
-    path = run_dir / "videos" / "eval.gif"
-    path.parent.mkdir(exist_ok=True)
-    imageio.mimsave(path, list(rollout["pixels"].numpy()), duration=1000 / 30)
-    print(f"wrote {path}")
+            last, frames, fps, shape = _write_episode_video(env, cpu_policy(policy, device), path)
+        except Exception as error:  # renderers raise many types when no GL context exists
+            reasons = [str(w.message) for w in caught if "GLFW" in type(w.message).__name__]
+            message = reasons[0] if reasons else str(error).strip() or type(error).__name__
+            backend = os.environ.get("MUJOCO_GL")
+            print(
+                f"tqc-rl eval: no video: {config.env.id} cannot render here"
+                f"{f' with MUJOCO_GL={backend}' if backend else ''} "
+                f"({message.splitlines()[0]}); MuJoCo renders headless with MUJOCO_GL=egl "
+                "(Debian: apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0) or "
+                "MUJOCO_GL=osmesa (apt-get install libosmesa6)",
+                file=sys.stderr,
+            )
+            return 1
+        finally:
+            if env is not None:
+                env.close()
+    print(
+        f"wrote {path}: one episode, {last['step_count'].item()} steps, return "
+        f"{last['episode_reward'].item():.1f}; {frames} frames {shape[1]}x{shape[0]} at "
+        f"{fps} fps (MUJOCO_GL={os.environ.get('MUJOCO_GL', 'default')})"
+    )
     return 0
+
+
+@torch.no_grad()
+def _write_episode_video(
+    env: EnvBase, act: Callable[[TensorDictBase], TensorDictBase], path: Path
+) -> tuple[TensorDictBase, int, int, tuple[int, ...]]:
+    """Run one deterministic episode of ``act`` on ``env`` (``render_mode="rgb_array"``),
+    writing each frame to the MP4 ``path`` as it comes (memory does not grow with the
+    episode). Returns the episode's last ``next`` entry, the frame count, the frame rate
+    and the frame shape; removes the file if anything fails after it was opened."""
+    gym_env = env.base_env._env
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        tensordict = env.reset()
+        frame = gym_env.render()  # the first render creates the GL context
+        if frame is None:
+            raise RuntimeError(f"{gym_env.spec.id} rendered no frame")
+        fps = gym_env.metadata.get("render_fps") or 30
+        path.parent.mkdir(exist_ok=True)
+        writer = imageio.get_writer(path, format="FFMPEG", fps=fps, codec="libx264")
+        try:
+            writer.append_data(frame)
+            frames = 1
+            while True:
+                tensordict = env.step(act(tensordict))
+                writer.append_data(gym_env.render())
+                frames += 1
+                if tensordict["next", "done"].any():
+                    break
+                tensordict = step_mdp(tensordict)
+            writer.close()
+        except BaseException:
+            writer.close()
+            path.unlink(missing_ok=True)
+            raise
+    return tensordict["next"], frames, fps, frame.shape
+
+
+def _headless_gl_backend() -> str | None:
+    """The ``MUJOCO_GL`` to set for rendering, or ``None`` to leave the choice as it is.
+
+    ``None`` where the user set ``MUJOCO_GL``, off Linux, or where a display exists
+    (``DISPLAY``/``WAYLAND_DISPLAY``: MuJoCo's default, GLFW, works there). Otherwise
+    ``egl`` where the EGL library is installed (with Mesa it renders on the CPU, with a GPU
+    driver on the GPU), else ``osmesa`` where OSMesa is, else ``egl``, whose failure message
+    names the packages to install.
+    """
+    if "MUJOCO_GL" in os.environ or not sys.platform.startswith("linux"):
+        return None
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return None
+    if ctypes.util.find_library("EGL") is None and ctypes.util.find_library("OSMesa"):
+        return "osmesa"
+    return "egl"

@@ -100,10 +100,15 @@ def _make_logger(config: TrainConfig, run_dir: Path) -> Logger:
         return CSVLogger(exp_name=METRICS_DIR, log_dir=str(run_dir))
     if backend == "tensorboard":
         return TensorboardLogger(exp_name=METRICS_DIR, log_dir=str(run_dir))
+    # The run's resolved config is the W&B run config. torchrl would also write the
+    # installed packages under the config key "env", over the config's own "env" section;
+    # W&B records the Python environment itself.
     return WandbLogger(
         exp_name=f"{config.recipe}-{run_dir.name}",
         save_dir=str(run_dir),
         project=config.logging.wandb_project,
+        log_env_packages=False,
+        config=config_to_dict(config),
     )
 
 
