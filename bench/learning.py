@@ -90,9 +90,10 @@ from typing import Any
 import numpy as np
 
 from tqc_rl.train.config import apply_overrides, parse_seeds
-from tqc_rl.train.loop import EVAL_SEED_OFFSET, EVALUATIONS_FILE, SUMMARY_FILE
+from tqc_rl.train.evaluate import EVAL_SEED_OFFSET
 from tqc_rl.train.plotting import read_evaluations
 from tqc_rl.train.recipes import PAPER_ENVIRONMENTS, get_recipe
+from tqc_rl.train.rundir import CHECKPOINT_FILE, EVALUATIONS_FILE, METRICS_DIR, SUMMARY_FILE
 
 LIBS = ("tqc_rl", "sb3", "tqc_rl_bf16")
 # Table 6: env id -> (tqc_rl recipe, dropped atoms per critic d)
@@ -251,7 +252,7 @@ def _fresh_start(run_dir: Path) -> None:
     """Remove what an earlier attempt without a checkpoint left (log and settings stay)."""
     for name in (EVALUATIONS_FILE, TIMING_FILE, SUMMARY_FILE):
         (run_dir / name).unlink(missing_ok=True)
-    for name in ("metrics", SB3_CHECKPOINTS):
+    for name in (METRICS_DIR, SB3_CHECKPOINTS):
         shutil.rmtree(run_dir / name, ignore_errors=True)
 
 
@@ -313,7 +314,7 @@ def run_tqc_rl(run_dir: Path, lib: str, task: str, seed: int, settings: Settings
         return returns
 
     loop.evaluate_policy = timed_evaluate  # the loop looks it up at each evaluation
-    if (run_dir / loop.CHECKPOINT_FILE).is_file():
+    if (run_dir / CHECKPOINT_FILE).is_file():
         result = loop.resume(run_dir, [f"total_steps={settings.steps}"])
     else:
         _fresh_start(run_dir)

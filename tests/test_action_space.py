@@ -20,8 +20,9 @@ from tqc_rl.train.checkpoint import (
 )
 from tqc_rl.train.config import apply_overrides
 from tqc_rl.train.env import UnitActionWrapper, make_env, make_gym_env, scale_unit_action
-from tqc_rl.train.loop import CHECKPOINT_FILE, Trainer
+from tqc_rl.train.loop import Trainer
 from tqc_rl.train.recipes import get_recipe
+from tqc_rl.train.rundir import CHECKPOINT_FILE
 
 OBS = 5
 # Humanoid-v5's bounds (+-0.4 over 17 dimensions), Pendulum-v1's (+-2), and a lopsided box.

@@ -18,7 +18,7 @@ from torchrl.data import Bounded
 
 from tqc_rl import make_actor
 from tqc_rl.cli import main
-from tqc_rl.diagnostics.agent import RolloutPolicy, load_agent, rollout_policy, value_estimate
+from tqc_rl.diagnostics.agent import RolloutPolicy, rollout_policy, value_estimate
 from tqc_rl.diagnostics.atoms import (
     format_final_shares,
     group_atom_logs,
@@ -26,18 +26,17 @@ from tqc_rl.diagnostics.atoms import (
     read_atom_log,
     smooth,
 )
-from tqc_rl.diagnostics.overestimation import (
+from tqc_rl.diagnostics.montecarlo import (
     as_observation,
-    capture_state,
-    measure_overestimation,
     min_steps_left,
-    plot_overestimation,
-    restore_state,
     rollout_returns,
     sample_state_actions,
 )
+from tqc_rl.diagnostics.overestimation import measure_overestimation, plot_overestimation
+from tqc_rl.diagnostics.simulator import capture_state, restore_state
 from tqc_rl.train import apply_overrides, get_recipe, train
 from tqc_rl.train.env import make_env, make_gym_env
+from tqc_rl.train.rundir import load_agent
 from tqc_rl.variants import build_variant
 
 
@@ -249,7 +248,7 @@ def test_overestimation_cli_writes_distribution_and_figure(tiny_runs, tmp_path, 
         assert row.delta == pytest.approx(row.q_hat - row.q_mc)
         assert row.min_steps_left == 459 <= row.steps_left <= 1000 and row.rollouts == 3
         assert row.eligible_states <= row.visited_states
-    agent = load_agent(tiny_runs["n2"])
+    agent = load_agent(tiny_runs["n2"], device="cpu")
     assert rollout_policy(agent).entropy_weight == pytest.approx(agent.loss.alpha.item())
     assert json.loads((tiny_runs["n2"] / "summary.json").read_text())["final_score"] == (
         rows[0].final_return

@@ -36,7 +36,7 @@ from test_train_resume import TINY, TOTAL, compare_with_straight, tiny_config
 
 from tqc_rl.cli import EXIT_RUN_IN_USE, EXIT_WRITE_FAILED, main
 from tqc_rl.sweep.runner import execute_run
-from tqc_rl.train import checkpoint, loop
+from tqc_rl.train import checkpoint, loop, rundir
 from tqc_rl.train.checkpoint import (
     CheckpointError,
     checksum_path,
@@ -46,16 +46,14 @@ from tqc_rl.train.checkpoint import (
 )
 from tqc_rl.train.config import config_to_dict
 from tqc_rl.train.env import TransitionStream
-from tqc_rl.train.loop import (
+from tqc_rl.train.loop import NonFiniteTransitionError, resume, train
+from tqc_rl.train.rundir import (
     CHECKPOINT_FILE,
     CONFIG_FILE,
     EVALUATIONS_FILE,
     SUMMARY_FILE,
-    NonFiniteTransitionError,
     RunLockedError,
     new_run_dir,
-    resume,
-    train,
 )
 
 TQC_RL = str(Path(sys.executable).with_name("tqc-rl"))  # the console script
@@ -95,7 +93,7 @@ def _claim_run_dir(config, barrier, queue) -> None:
 def test_runs_started_in_the_same_second_get_their_own_directories(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(loop, "datetime", _SameSecond)
+    monkeypatch.setattr(rundir, "datetime", _SameSecond)
     config = tiny_config(tmp_path)
     context = multiprocessing.get_context("fork")  # the children inherit the frozen clock
     barrier, queue = context.Barrier(8), context.Queue()
@@ -132,7 +130,7 @@ def test_concurrent_train_commands_write_only_their_own_rows(tmp_path: Path) -> 
 @contextmanager
 def held_elsewhere(run_dir: Path) -> Iterator[subprocess.Popen]:
     """Another process holding ``run_dir``'s lock until the block ends (then kill -9)."""
-    code = ("import sys\nfrom tqc_rl.train.loop import hold_run\n"
+    code = ("import sys\nfrom tqc_rl.train.rundir import hold_run\n"
             "with hold_run(sys.argv[1]):\n"
             "    print('held', flush=True)\n    sys.stdin.read()")  # fmt: skip
     process = subprocess.Popen([sys.executable, "-c", code, str(run_dir)], stdin=subprocess.PIPE,
@@ -186,7 +184,7 @@ def test_a_second_sweep_reports_a_run_in_use(tmp_path: Path) -> None:
         sweep = subprocess.run(command, capture_output=True, text=True, timeout=300)
         assert sweep.returncode == EXIT_RUN_IN_USE, sweep.stderr[-2000:]
         assert "0 failed, 0 left to resume, 1 in use by another process" in sweep.stdout
-        assert [path.name for path in run_dir.iterdir()] == [loop.LOCK_FILE]
+        assert [path.name for path in run_dir.iterdir()] == [rundir.LOCK_FILE]
 
 
 # ----------------------------------------------------------------- 2. a full disk

@@ -24,10 +24,9 @@ import torch
 from test_train_recipes import SMOKE
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.env import make_env
-from tqc_rl.train.evaluate import cpu_policy
-from tqc_rl.train.loop import CONFIG_FILE, EVAL_SEED_OFFSET, EVALUATIONS_FILE, load_run
+from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy
+from tqc_rl.train.rundir import CONFIG_FILE, EVALUATIONS_FILE, load_agent
 
 pytestmark = pytest.mark.xdist_group("logging_video")  # one worker builds the run once
 
@@ -126,13 +125,9 @@ def test_wandb_offline_run_holds_the_config_and_the_metrics(wandb_run: Path) -> 
 def first_eval_episode(run_dir: Path) -> tuple[int, float, tuple[int, int]]:
     """Steps and return of the run's first evaluation episode, computed here without
     rendering, and the environment's render size (height, width)."""
-    config, state = load_run(run_dir)
-    env = make_env(config.env.id, seed=config.seed + EVAL_SEED_OFFSET)
-    algorithm = build_algorithm(
-        config, EnvSpecs(env.observation_spec["observation"].shape[-1], env.action_spec)
-    )
-    algorithm.updater.load_state_dict(state["algorithm"])
-    policy = cpu_policy(algorithm.policy, torch.device("cpu"))
+    agent = load_agent(run_dir)
+    env = make_env(agent.config.env.id, seed=agent.config.seed + EVAL_SEED_OFFSET)
+    policy = cpu_policy(agent.policy, torch.device("cpu"))
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = env.rollout(10_000, policy=policy, break_when_any_done=True)
     size = env.base_env._env.unwrapped.height, env.base_env._env.unwrapped.width

@@ -21,9 +21,9 @@ from tqc_rl.train.config import (
     config_to_dict,
     validate_config,
 )
-from tqc_rl.train.loop import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
 from tqc_rl.train.plotting import plot_study
 from tqc_rl.train.recipes import RECIPES
+from tqc_rl.train.rundir import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
 from tqc_rl.train.studies import STUDIES
 
 RECIPES_DIR = Path(__file__).resolve().parents[1] / "recipes"

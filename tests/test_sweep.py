@@ -19,8 +19,8 @@ from tqc_rl.sweep.plan import expand_sweep, parse_grid, write_manifest
 from tqc_rl.sweep.results import ERROR_FILE, RunState, read_manifest, run_state, write_report
 from tqc_rl.train.checkpoint import load_checkpoint
 from tqc_rl.train.config import apply_overrides, config_to_dict, parse_seeds
-from tqc_rl.train.loop import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
 from tqc_rl.train.recipes import RECIPES, Recipe, get_recipe
+from tqc_rl.train.rundir import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
 
 TOTAL = 600
 TQC_RL = str(Path(sys.executable).with_name("tqc-rl"))  # the console script

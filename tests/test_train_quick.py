@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from tqc_rl.cli import main
-from tqc_rl.train.loop import EVALUATIONS_FILE
+from tqc_rl.train.rundir import EVALUATIONS_FILE
 
 # Measured on 2026-12-13 (2-core CPU, no GPU), seed 0: evaluation returns -1727 at 1000
 # steps (swing-up not learnt yet), -759 at 4000, -108 at 5000. The threshold leaves room

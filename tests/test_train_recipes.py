@@ -15,8 +15,8 @@ import pytest
 from tqc_rl.cli import main
 from tqc_rl.train.checkpoint import load_checkpoint
 from tqc_rl.train.config import apply_overrides
-from tqc_rl.train.loop import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
 from tqc_rl.train.recipes import RECIPES
+from tqc_rl.train.rundir import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
 from tqc_rl.train.studies import STUDIES
 
 RECIPES_DIR = Path(__file__).resolve().parents[1] / "recipes"

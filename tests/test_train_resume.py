@@ -19,8 +19,8 @@ from tqc_rl.train.checkpoint import (
     write_checksums,
 )
 from tqc_rl.train.config import apply_overrides
-from tqc_rl.train.loop import CHECKPOINT_FILE, EVALUATIONS_FILE
 from tqc_rl.train.recipes import get_recipe
+from tqc_rl.train.rundir import CHECKPOINT_FILE, EVALUATIONS_FILE
 
 TOTAL = 300
 TINY = [

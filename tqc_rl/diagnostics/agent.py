@@ -1,16 +1,13 @@
-"""A trained agent rebuilt from a run directory, and what each loss type estimates.
+"""What each loss type of a trained agent estimates, and of which policy.
 
-:func:`load_agent` rebuilds the agent of a run's latest checkpoint with the training
-package's own functions (``load_run``, ``make_env``, ``build_algorithm``), as
-``tqc-rl eval`` does. :func:`value_estimate` and :func:`rollout_policy` say, per loss
-type, which value the agent predicts and which policy that value belongs to.
+The agent comes from :func:`tqc_rl.train.rundir.load_agent`, as ``tqc-rl eval`` rebuilds
+it. :func:`value_estimate` and :func:`rollout_policy` say, per loss type, which value the
+agent predicts and which policy that value belongs to.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 from tensordict import TensorDict
@@ -20,59 +17,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import LossModule
 
 from tqc_rl.objectives import EnsembleSACLoss, MaxEntropyLoss, QuantileTD3Loss, TQCLoss
-from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
-from tqc_rl.train.config import TrainConfig
-from tqc_rl.train.env import make_env
-from tqc_rl.train.loop import SUMMARY_FILE, load_run
-
-
-@dataclass
-class TrainedAgent:
-    """The agent of one run directory at its latest checkpoint.
-
-    Attributes:
-        run_dir: the run directory.
-        config: its resolved training config.
-        step: env steps at the checkpoint.
-        policy: the policy the training loop acts with (parameters loaded).
-        loss: the trained loss module (actor, critics, temperature).
-        final_return: ``final_score`` of ``summary.json`` (mean of the last evaluations),
-            ``None`` when the run has no summary or no evaluation.
-    """
-
-    run_dir: Path
-    config: TrainConfig
-    step: int
-    policy: TensorDictModuleBase
-    loss: LossModule
-    final_return: float | None
-
-
-def load_agent(run_dir: str | Path) -> TrainedAgent:
-    """Rebuild the agent of ``run_dir``'s latest checkpoint on CPU.
-
-    Raises ``ValueError`` for a missing run directory or checkpoint (from ``load_run``).
-    """
-    run_dir = Path(run_dir)
-    config, state = load_run(run_dir)
-    config.device = "cpu"
-    env = make_env(config.env.id, seed=config.seed)
-    specs = EnvSpecs(env.observation_spec["observation"].shape[-1], env.action_spec)
-    env.close()
-    algorithm = build_algorithm(config, specs)
-    algorithm.updater.load_state_dict(state["algorithm"])
-    summary_path = run_dir / SUMMARY_FILE
-    final_return = None
-    if summary_path.is_file():
-        final_return = json.loads(summary_path.read_text()).get("final_score")
-    return TrainedAgent(
-        run_dir=run_dir,
-        config=config,
-        step=int(state["step"]),
-        policy=algorithm.policy,
-        loss=algorithm.updater.loss,
-        final_return=final_return,
-    )
+from tqc_rl.train.rundir import TrainedAgent
 
 
 def _check_loss(loss: LossModule) -> None:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from tqc_rl.train.loop import CONFIG_FILE, METRICS_DIR
+from tqc_rl.train.rundir import CONFIG_FILE, METRICS_DIR
 
 SERIES = ("dropped_atoms_sorted", "dropped_atoms")
 SERIES_TITLES = {

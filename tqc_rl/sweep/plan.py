@@ -30,8 +30,8 @@ from tqc_rl.train.config import (
     copy_config,
     validate_config,
 )
-from tqc_rl.train.loop import CONFIG_FILE
 from tqc_rl.train.recipes import get_recipe
+from tqc_rl.train.rundir import CONFIG_FILE
 
 MANIFEST_FILE = "sweep.json"
 # Keys the sweep itself sets per launch; they may differ from a run directory's config.

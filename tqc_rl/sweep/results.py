@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any
 
 from tqc_rl.sweep.plan import MANIFEST_FILE, variant_dirname
-from tqc_rl.train.loop import CHECKPOINT_FILE, SUMMARY_FILE
 from tqc_rl.train.plotting import plot_runs, plot_study, read_evaluations
+from tqc_rl.train.rundir import CHECKPOINT_FILE, SUMMARY_FILE
 
 RUNNING_FILE = "sweep_running.json"
 ERROR_FILE = "sweep_error.json"

@@ -5,7 +5,7 @@ run is one task declaring ``num_cpus=cpus_per_run`` and ``num_gpus=gpus_per_run`
 places it on a node with those resources free. The driver retries a failed task (an
 exception in the run, or a crashed worker) ``retries`` times, resuming from the run's
 checkpoint when there is one. A task holds its run directory's lock
-(:func:`tqc_rl.train.loop.hold_run`); a run that another process holds (a second sweep
+(:func:`tqc_rl.train.rundir.hold_run`); a run that another process holds (a second sweep
 on the same results) is skipped and reported as ``in use``, its files untouched.
 SIGINT or SIGTERM to the driver cancels the tasks gracefully: Ray delivers the
 cancellation to each worker as SIGINT, the training loop saves a checkpoint and returns
@@ -32,15 +32,8 @@ from tqdm import tqdm
 from tqc_rl.sweep.plan import SweepRun
 from tqc_rl.sweep.results import ERROR_FILE, RUNNING_FILE, RunState, run_state, write_json
 from tqc_rl.train.config import config_from_dict, config_to_dict
-from tqc_rl.train.loop import (
-    CHECKPOINT_FILE,
-    LOCK_FILE,
-    SUMMARY_FILE,
-    RunLockedError,
-    hold_run,
-    resume,
-    train,
-)
+from tqc_rl.train.loop import resume, train
+from tqc_rl.train.rundir import CHECKPOINT_FILE, LOCK_FILE, SUMMARY_FILE, RunLockedError, hold_run
 
 RAY_INSTALL_HINT = 'tqc-rl sweep needs Ray: pip install "tqc-rl[ray]" (or "ray[default]")'
 CANCEL_GRACE_S = 120.0  # how long interrupted tasks may take to save their checkpoints

@@ -19,7 +19,6 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from tqc_rl.cli import EXIT_RUN_IN_USE, EXIT_WRITE_FAILED, UsageError
-from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.config import (
     TrainConfig,
     apply_overrides,
@@ -28,18 +27,11 @@ from tqc_rl.train.config import (
     validate_config,
 )
 from tqc_rl.train.env import make_env
-from tqc_rl.train.evaluate import cpu_policy, evaluate_policy
-from tqc_rl.train.loop import (
-    EVAL_SEED_OFFSET,
-    RunLockedError,
-    TrainingDivergedError,
-    TrainResult,
-    load_run,
-    resume,
-    train,
-)
+from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy, evaluate_policy
+from tqc_rl.train.loop import TrainingDivergedError, TrainResult, resume, train
 from tqc_rl.train.plotting import plot_runs, plot_study
 from tqc_rl.train.recipes import RECIPES, get_recipe
+from tqc_rl.train.rundir import RunLockedError, load_agent, load_run
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
@@ -185,21 +177,18 @@ def plot_study_command(args: argparse.Namespace) -> int:
 def eval_command(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
-    config, state = load_run(args.run_dir)
+    agent = load_agent(args.run_dir)
+    config, device = agent.config, torch.device(agent.config.device)
     env = make_env(config.env.id, seed=config.seed + EVAL_SEED_OFFSET)
-    specs = EnvSpecs(env.observation_spec["observation"].shape[-1], env.action_spec)
-    algorithm = build_algorithm(config, specs)
-    algorithm.updater.load_state_dict(state["algorithm"])
-    device = torch.device(config.device)
-    returns = evaluate_policy(env, algorithm.policy, args.episodes, device)
+    returns = evaluate_policy(env, agent.policy, args.episodes, device)
     env.close()
     print(
-        f"{config.env.id}, checkpoint at env step {state['step']}: return "
+        f"{config.env.id}, checkpoint at env step {agent.step}: return "
         f"{returns.mean().item():.1f} +- {returns.std(unbiased=False).item():.1f} "
         f"over {args.episodes} episodes"
     )
     if args.video:
-        return _record_video(config, algorithm.policy, device, Path(args.run_dir))
+        return _record_video(config, agent.policy, device, agent.run_dir)
     return 0
 
 

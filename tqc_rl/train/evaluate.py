@@ -10,6 +10,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+EVAL_SEED_OFFSET = 1_000_003  # the eval env's seed is ``seed + EVAL_SEED_OFFSET``
+
 
 @torch.no_grad()
 def evaluate_policy(

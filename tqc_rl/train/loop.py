@@ -2,23 +2,20 @@
 
 ``train(config)`` starts a run in a new run directory, ``resume(run_dir)`` continues one
 from its checkpoint; both return a :class:`TrainResult`. :class:`Trainer` holds the
-pieces, and the run directory's lock (:func:`hold_run`), and its :meth:`Trainer.run` is
-the loop.
+pieces, and the run directory's lock (:func:`~tqc_rl.train.rundir.hold_run`), and its
+:meth:`Trainer.run` is the loop.
 """
 
 from __future__ import annotations
 
-import fcntl
 import json
 import math
-import os
 import signal
 import threading
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import ExitStack, contextmanager
+from collections.abc import Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -31,9 +28,7 @@ from tqdm import tqdm
 
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import (
-    CheckpointError,
     file_sizes,
-    load_checkpoint,
     load_replay_buffer_state,
     replay_buffer_state,
     rng_state,
@@ -44,8 +39,6 @@ from tqc_rl.train.checkpoint import (
 )
 from tqc_rl.train.config import (
     TrainConfig,
-    apply_overrides,
-    config_from_dict,
     config_to_dict,
     validate_config,
 )
@@ -56,16 +49,17 @@ from tqc_rl.train.env import (
     make_env,
     set_gym_rng_state,
 )
-from tqc_rl.train.evaluate import cpu_policy, evaluate_policy
-
-CONFIG_FILE = "config.json"
-CHECKPOINT_FILE = Path("checkpoints") / "checkpoint.pt"
-EVALUATIONS_FILE = "evaluations.csv"
-SUMMARY_FILE = "summary.json"
-METRICS_DIR = "metrics"
-LOCK_FILE = "run.lock"
-EVAL_SEED_OFFSET = 1_000_003  # the eval env's seed is ``seed + EVAL_SEED_OFFSET``
-RESUME_OVERRIDABLE = ("total_steps", "logging.progress_bar")
+from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy, evaluate_policy
+from tqc_rl.train.rundir import (
+    CHECKPOINT_FILE,
+    CONFIG_FILE,
+    EVALUATIONS_FILE,
+    METRICS_DIR,
+    SUMMARY_FILE,
+    hold_run,
+    load_run,
+    new_run_dir,
+)
 
 
 class TrainingDivergedError(RuntimeError):
@@ -74,10 +68,6 @@ class TrainingDivergedError(RuntimeError):
 
 class NonFiniteTransitionError(TrainingDivergedError):
     """The environment returned a NaN or infinite observation or reward; nothing was stored."""
-
-
-class RunLockedError(RuntimeError):
-    """Another process holds the run directory (see :func:`hold_run`)."""
 
 
 @dataclass
@@ -95,64 +85,6 @@ class TrainResult:
     step: int
     final_score: float | None
     signal_number: int | None = None
-
-
-def new_run_dir(config: TrainConfig) -> Path:
-    """Create ``<logging.root>/<recipe>/<timestamp>-seed<k>`` and return it.
-
-    The directory is made with one exclusive ``mkdir``; when it exists (another run
-    started in the same second) a ``-1``, ``-2``, ... suffix is tried, so no two calls,
-    in any processes, return the same directory.
-    """
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = Path(config.logging.root) / config.recipe / f"{stamp}-seed{config.seed}"
-    base.parent.mkdir(parents=True, exist_ok=True)
-    run_dir, suffix = base, 0
-    while True:
-        try:
-            run_dir.mkdir()
-            return run_dir
-        except FileExistsError:
-            suffix += 1
-            run_dir = base.with_name(f"{base.name}-{suffix}")
-
-
-_HELD_RUNS: set[str] = set()  # real paths of the run directories this process holds
-
-
-@contextmanager
-def hold_run(run_dir: str | Path) -> Iterator[None]:
-    """Hold the exclusive lock of ``run_dir`` (created if missing) while the block runs.
-
-    The lock is an ``flock`` on ``run_dir/run.lock``, which holds the owner's pid; the
-    kernel releases it when the process ends, by a crash or ``kill -9`` too. Holding it
-    again in the same process is a no-op. Raises :class:`RunLockedError` when another
-    process holds it.
-    """
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    key = os.path.realpath(run_dir)
-    if key in _HELD_RUNS:
-        yield
-        return
-    descriptor = os.open(run_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            owner = os.pread(descriptor, 32, 0).decode(errors="replace").strip() or "?"
-            raise RunLockedError(
-                f"{run_dir} is in use by another process (pid {owner}); it is left as it is"
-            ) from None
-        os.ftruncate(descriptor, 0)
-        os.pwrite(descriptor, f"{os.getpid()}\n".encode(), 0)
-        _HELD_RUNS.add(key)
-        try:
-            yield
-        finally:
-            _HELD_RUNS.discard(key)
-    finally:
-        os.close(descriptor)
 
 
 def _make_logger(config: TrainConfig, run_dir: Path) -> Logger:
@@ -514,34 +446,6 @@ def train(config: TrainConfig, run_dir: str | Path | None = None) -> TrainResult
         return trainer.run()
     finally:
         trainer.close()
-
-
-def load_run(run_dir: str | Path, overrides: Sequence[str] = ()) -> tuple[TrainConfig, dict]:
-    """Config and checkpoint of a run directory, checked; nothing is written.
-
-    ``overrides`` may change only :data:`RESUME_OVERRIDABLE` keys. Raises
-    ``ValueError`` (:class:`CheckpointError`) for a missing directory or checkpoint, a
-    corrupt or unsafe checkpoint, or a disallowed override.
-    """
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise CheckpointError(f"no run directory {run_dir}")
-    state = load_checkpoint(run_dir / CHECKPOINT_FILE)
-    try:
-        config = config_from_dict(state["config"])
-    except (KeyError, TypeError) as error:
-        raise CheckpointError(
-            f"{run_dir / CHECKPOINT_FILE} has no valid config ({error})"
-        ) from None
-    for item in overrides:
-        key = item.partition("=")[0]
-        if key not in RESUME_OVERRIDABLE:
-            raise ValueError(
-                f"when resuming only {', '.join(RESUME_OVERRIDABLE)} can be overridden, got {key!r}"
-            )
-    config = apply_overrides(config, overrides)
-    validate_config(config)
-    return config, state
 
 
 def resume(run_dir: str | Path, overrides: Sequence[str] = ()) -> TrainResult:

@@ -11,8 +11,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from tqc_rl.train.config import TrainConfig, config_from_dict
-from tqc_rl.train.loop import CONFIG_FILE, EVALUATIONS_FILE
 from tqc_rl.train.recipes import get_recipe
+from tqc_rl.train.rundir import CONFIG_FILE, EVALUATIONS_FILE
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

@@ -1,0 +1,184 @@
+"""The run directory: its layout, its creation and lock, and reading a run back.
+
+A run directory holds::
+
+    config.json               the resolved config (rewritten at each resume)
+    checkpoints/checkpoint.pt the latest checkpoint (with its .sha256)
+    evaluations.csv           one line per evaluation: step,return
+    summary.json              the final score and timings, once the run completed
+    metrics/                  the logger's files (CSV, TensorBoard or W&B)
+    run.lock                  the lock of the process that trains it
+
+:func:`new_run_dir` creates one, :func:`hold_run` locks it, :func:`load_run` reads its
+config and checkpoint back, and :func:`load_agent` rebuilds its trained agent.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+from tensordict.nn import TensorDictModuleBase
+from torchrl.objectives import LossModule
+
+from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
+from tqc_rl.train.checkpoint import CheckpointError, load_checkpoint
+from tqc_rl.train.config import TrainConfig, apply_overrides, config_from_dict, validate_config
+from tqc_rl.train.env import make_env
+
+CONFIG_FILE = "config.json"
+CHECKPOINT_FILE = Path("checkpoints") / "checkpoint.pt"
+EVALUATIONS_FILE = "evaluations.csv"
+SUMMARY_FILE = "summary.json"
+METRICS_DIR = "metrics"
+LOCK_FILE = "run.lock"
+RESUME_OVERRIDABLE = ("total_steps", "logging.progress_bar")
+
+
+class RunLockedError(RuntimeError):
+    """Another process holds the run directory (see :func:`hold_run`)."""
+
+
+def new_run_dir(config: TrainConfig) -> Path:
+    """Create ``<logging.root>/<recipe>/<timestamp>-seed<k>`` and return it.
+
+    The directory is made with one exclusive ``mkdir``; when it exists (another run
+    started in the same second) a ``-1``, ``-2``, ... suffix is tried, so no two calls,
+    in any processes, return the same directory.
+    """
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path(config.logging.root) / config.recipe / f"{stamp}-seed{config.seed}"
+    base.parent.mkdir(parents=True, exist_ok=True)
+    run_dir, suffix = base, 0
+    while True:
+        try:
+            run_dir.mkdir()
+            return run_dir
+        except FileExistsError:
+            suffix += 1
+            run_dir = base.with_name(f"{base.name}-{suffix}")
+
+
+_HELD_RUNS: set[str] = set()  # real paths of the run directories this process holds
+
+
+@contextmanager
+def hold_run(run_dir: str | Path) -> Iterator[None]:
+    """Hold the exclusive lock of ``run_dir`` (created if missing) while the block runs.
+
+    The lock is an ``flock`` on ``run_dir/run.lock``, which holds the owner's pid; the
+    kernel releases it when the process ends, by a crash or ``kill -9`` too. Holding it
+    again in the same process is a no-op. Raises :class:`RunLockedError` when another
+    process holds it.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    key = os.path.realpath(run_dir)
+    if key in _HELD_RUNS:
+        yield
+        return
+    descriptor = os.open(run_dir / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            owner = os.pread(descriptor, 32, 0).decode(errors="replace").strip() or "?"
+            raise RunLockedError(
+                f"{run_dir} is in use by another process (pid {owner}); it is left as it is"
+            ) from None
+        os.ftruncate(descriptor, 0)
+        os.pwrite(descriptor, f"{os.getpid()}\n".encode(), 0)
+        _HELD_RUNS.add(key)
+        try:
+            yield
+        finally:
+            _HELD_RUNS.discard(key)
+    finally:
+        os.close(descriptor)
+
+
+def load_run(run_dir: str | Path, overrides: Sequence[str] = ()) -> tuple[TrainConfig, dict]:
+    """Config and checkpoint of a run directory, checked; nothing is written.
+
+    ``overrides`` may change only :data:`RESUME_OVERRIDABLE` keys. Raises
+    ``ValueError`` (:class:`CheckpointError`) for a missing directory or checkpoint, a
+    corrupt or unsafe checkpoint, or a disallowed override.
+    """
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise CheckpointError(f"no run directory {run_dir}")
+    state = load_checkpoint(run_dir / CHECKPOINT_FILE)
+    try:
+        config = config_from_dict(state["config"])
+    except (KeyError, TypeError) as error:
+        raise CheckpointError(
+            f"{run_dir / CHECKPOINT_FILE} has no valid config ({error})"
+        ) from None
+    for item in overrides:
+        key = item.partition("=")[0]
+        if key not in RESUME_OVERRIDABLE:
+            raise ValueError(
+                f"when resuming only {', '.join(RESUME_OVERRIDABLE)} can be overridden, got {key!r}"
+            )
+    config = apply_overrides(config, overrides)
+    validate_config(config)
+    return config, state
+
+
+@dataclass
+class TrainedAgent:
+    """The agent of one run directory at its latest checkpoint.
+
+    Attributes:
+        run_dir: the run directory.
+        config: its resolved training config.
+        step: env steps at the checkpoint.
+        policy: the policy the training loop acts with (parameters loaded).
+        loss: the trained loss module (actor, critics, temperature).
+        final_return: ``final_score`` of ``summary.json`` (mean of the last evaluations),
+            ``None`` when the run has no summary or no evaluation.
+    """
+
+    run_dir: Path
+    config: TrainConfig
+    step: int
+    policy: TensorDictModuleBase
+    loss: LossModule
+    final_return: float | None
+
+
+def load_agent(run_dir: str | Path, *, device: str | None = None) -> TrainedAgent:
+    """Rebuild the agent of ``run_dir``'s latest checkpoint.
+
+    The algorithm is built as the training loop builds it (:func:`build_algorithm` with the
+    specs of the run's env) on ``device`` (default: the run's ``config.device``, which
+    ``config`` then records), and the checkpoint's parameters are loaded into it. Raises
+    ``ValueError`` for a missing run directory or checkpoint (from :func:`load_run`).
+    """
+    run_dir = Path(run_dir)
+    config, state = load_run(run_dir)
+    if device is not None:
+        config.device = device
+    env = make_env(config.env.id, seed=config.seed)
+    specs = EnvSpecs(env.observation_spec["observation"].shape[-1], env.action_spec)
+    env.close()
+    algorithm = build_algorithm(config, specs)
+    algorithm.updater.load_state_dict(state["algorithm"])
+    summary_path = run_dir / SUMMARY_FILE
+    final_return = None
+    if summary_path.is_file():
+        final_return = json.loads(summary_path.read_text()).get("final_score")
+    return TrainedAgent(
+        run_dir=run_dir,
+        config=config,
+        step=int(state["step"]),
+        policy=algorithm.policy,
+        loss=algorithm.updater.loss,
+        final_return=final_return,
+    )
