@@ -22,7 +22,8 @@ import time
 
 import torch
 
-from tqc_rl.toy.experiment import ToySetup, paper_configs, train, train_parallel
+from tqc_rl.toy.methods import paper_configs
+from tqc_rl.toy.training import ToySetup, train, train_parallel
 
 
 def bmm_gflops(n_networks: int, setup: ToySetup, repeats: int = 5) -> float:

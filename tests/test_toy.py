@@ -12,7 +12,9 @@ from torch import Tensor, nn
 from tqc_rl.cli import main
 from tqc_rl.objectives.functional import quantile_huber_loss, truncate_atoms
 from tqc_rl.toy import MethodConfig, ToyMDP, ToySetup, summarize, train, train_parallel
-from tqc_rl.toy.experiment import avg, init_member_parameters, min_, tqc, trimmed_mean
+from tqc_rl.toy.ensemble import ToyEnsemble, init_member_parameters
+from tqc_rl.toy.methods import avg, min_, tqc
+from tqc_rl.toy.metrics import trimmed_mean
 
 
 def _local_maxima(mdp: ToyMDP, resolution: int = 200_001) -> list[float]:
@@ -81,19 +83,46 @@ def test_matmul_flops_counts_grid_and_buffer_passes() -> None:
     assert setup.matmul_flops(avg(3)) == 3 * (2 * 4 * (10 + 3 * 5) + 2 * 4 * 10)
 
 
+def _member_linears(layers: list[tuple[Tensor, Tensor]], member: int) -> nn.Sequential:
+    """Member ``member`` of :func:`init_member_parameters`'s layers as plain ``nn.Linear``."""
+    modules: list[nn.Module] = []
+    for weight, bias in layers:
+        linear = nn.Linear(weight.shape[2], weight.shape[1])
+        with torch.no_grad():
+            linear.weight.copy_(weight[member])
+            linear.bias.copy_(bias[member, :, 0])
+        modules += [linear, nn.ReLU()]
+    return nn.Sequential(*modules[:-1])
+
+
+@pytest.mark.parametrize("member_chunk", [1, 3, 100])
+def test_ensemble_layouts_equal_per_member_linears(member_chunk: int) -> None:
+    """The feature-major batched pass and the chunked grid pass (bias folded into the matmul,
+    reused buffers) both equal ``nn.Linear`` networks evaluated one by one."""
+    config, num_cells = tqc(1, n_nets=5, n_atoms=4), (8, 6)
+    layers = init_member_parameters(7, config, num_cells)
+    ensemble = ToyEnsemble(config.n_nets, num_cells, config.n_atoms)
+    with torch.no_grad():
+        for weight, bias, (init_weight, init_bias) in zip(
+            ensemble.weights, ensemble.biases, layers, strict=True
+        ):
+            weight.copy_(init_weight)
+            bias.copy_(init_bias)
+    actions = torch.linspace(-1.0, 1.0, 33)
+    expected = torch.stack(
+        [_member_linears(layers, m)(actions[:, None]).T for m in range(config.n_nets)]
+    )  # [n, M, B]
+    torch.testing.assert_close(ensemble(actions), expected)
+    for _ in range(2):  # the second call reuses the cached buffers
+        torch.testing.assert_close(ensemble.grid_outputs(actions, member_chunk), expected)
+    other = torch.linspace(-0.5, 0.5, 33)  # same size, other actions: the buffers are rebuilt
+    torch.testing.assert_close(ensemble.grid_outputs(other, member_chunk), ensemble(other))
+
+
 def _reference_objective(config: MethodConfig, seed: int, mdp: ToyMDP, setup: ToySetup) -> Tensor:
     """A plain per-seed loop: N ``nn.Sequential`` networks, one seed, the same steps."""
     layers = init_member_parameters(seed, config, setup.num_cells)
-    nets = []
-    for member in range(config.n_nets):
-        modules: list[nn.Module] = []
-        for weight, bias in layers:
-            linear = nn.Linear(weight.shape[2], weight.shape[1])
-            with torch.no_grad():
-                linear.weight.copy_(weight[member])
-                linear.bias.copy_(bias[member, :, 0])
-            modules += [linear, nn.ReLU()]
-        nets.append(nn.Sequential(*modules[:-1]))
+    nets = [_member_linears(layers, member) for member in range(config.n_nets)]
     optimizer = torch.optim.Adam([p for net in nets for p in net.parameters()], lr=setup.lr)
     grid = torch.linspace(-1.0, 1.0, setup.grid_size)
     buffer = torch.linspace(-1.0, 1.0, setup.buffer_size)

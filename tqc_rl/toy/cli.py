@@ -27,20 +27,12 @@ from pathlib import Path
 
 import torch
 
-from tqc_rl.toy.experiment import (
-    METHODS,
-    PAPER_AVG_N,
-    PAPER_MIN_N,
-    PAPER_TQC_D,
-    ToySetup,
-    paper_configs,
-    summarize,
-    train,
-    train_parallel,
-)
 from tqc_rl.toy.mdp import REWARD_SHAPES, ToyMDP
+from tqc_rl.toy.methods import METHODS, PAPER_AVG_N, PAPER_MIN_N, PAPER_TQC_D, paper_configs
+from tqc_rl.toy.metrics import summarize
 from tqc_rl.toy.report import format_table, plot_bubbles, write_table
 from tqc_rl.toy.sorting import SORT_MODES
+from tqc_rl.toy.training import ToySetup, train, train_parallel
 
 PRESET_SEEDS = {"full": 100, "quick": 3}
 

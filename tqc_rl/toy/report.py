@@ -7,7 +7,7 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-from tqc_rl.toy.experiment import ConfigResult
+from tqc_rl.toy.metrics import ConfigResult
 
 COLUMNS = (
     "method",
