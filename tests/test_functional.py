@@ -145,3 +145,32 @@ def test_quantile_huber_loss_works_under_vmap_and_func_grad() -> None:
     quantiles.requires_grad_(True)
     quantile_huber_loss(quantiles, targets).backward()
     torch.testing.assert_close(functional, quantiles.grad)
+
+
+def _plain_quantile_huber(quantiles: torch.Tensor, targets: torch.Tensor, kappa: float):
+    """The loss written as plain tensor ops, differentiated by autograd (the reference)."""
+    tau = (torch.arange(quantiles.shape[-1], dtype=quantiles.dtype) + 0.5) / quantiles.shape[-1]
+    delta = targets[..., None, None, :] - quantiles[..., None]  # [..., N, M, K]
+    huber = torch.where(
+        delta.abs() <= kappa, 0.5 * delta.square(), kappa * (delta.abs() - 0.5 * kappa)
+    )
+    weight = (tau[:, None] - (delta < 0).to(delta.dtype)).abs()
+    return (weight * huber).mean(dim=(-3, -2, -1))
+
+
+@pytest.mark.parametrize("kappa", [0.3, 1.0, 4.0])
+@pytest.mark.parametrize("batch", [(), (6,), (2, 3)])
+def test_hand_written_backward_equals_autograd_of_the_plain_loss(kappa, batch):
+    generator = torch.Generator().manual_seed(len(batch) + int(10 * kappa))
+    quantiles = torch.randn(*batch, 3, 7, generator=generator, dtype=torch.float64) * 2
+    targets = torch.randn(*batch, 12, generator=generator, dtype=torch.float64) * 2
+    targets[..., 0] = quantiles[..., 0, 0]  # a delta of exactly 0
+    cotangent = torch.randn(batch, generator=generator, dtype=torch.float64)
+    fast_q = quantiles.clone().requires_grad_()
+    plain_q = quantiles.clone().requires_grad_()
+    fast = quantile_huber_loss(fast_q, targets, kappa=kappa, reduction="none")
+    plain = _plain_quantile_huber(plain_q, targets, kappa)
+    torch.testing.assert_close(fast, plain)
+    (fast * cotangent).sum().backward()
+    (plain * cotangent).sum().backward()
+    torch.testing.assert_close(fast_q.grad, plain_q.grad)

@@ -10,6 +10,7 @@ from torchrl.data import Bounded, Categorical, Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tqc_rl import QuantileCriticEnsemble, make_actor, make_critic
+from tqc_rl.modules import relu_from_output
 
 
 def separate_mlps(n: int, widths: list[int]) -> list[nn.Sequential]:
@@ -155,3 +156,18 @@ def test_actor_rejects_unbounded_or_discrete_specs():
         make_actor(3, Unbounded((2,)))
     with pytest.raises(ValueError, match="action_spec must be a bounded continuous"):
         make_actor(3, Categorical(4))
+
+
+def test_relu_from_output_equals_torch_relu_values_and_gradients():
+    x = torch.randn(4, 6, 9, generator=torch.Generator().manual_seed(5))
+    x[0, 0, :3] = 0.0  # at 0 both give 0 and a zero gradient
+    cotangent = torch.randn_like(x)
+    fast_x, plain_x = x.clone().requires_grad_(), x.clone().requires_grad_()
+    fast, plain = relu_from_output(fast_x), torch.relu(plain_x)
+    assert torch.equal(fast, plain)
+    (fast * cotangent).sum().backward()
+    (plain * cotangent).sum().backward()
+    assert torch.equal(fast_x.grad, plain_x.grad)
+    # generate_vmap_rule: the same under torch.func.vmap of the gradient, as TorchRL uses it
+    per_row = torch.func.vmap(torch.func.grad(lambda row: (relu_from_output(row) * 2).sum()))
+    assert torch.equal(per_row(x[0]), 2 * (x[0] > 0).float())

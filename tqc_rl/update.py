@@ -29,9 +29,9 @@ class Updater:
         actor_lr, critic_lr, alpha_lr: Adam learning rates (Table 5: 3e-4).
         tau: soft target update rate (Table 5: 0.005).
         compile: run the loss's forward and backward through ``torch.compile`` (the fast
-            path: about 1.1-1.2x on CPU at the paper's sizes, from fusing the elementwise work
-            around the matmuls; the first updates pay a compilation of tens of seconds).
-            The numbers match the eager path up to floating-point reassociation.
+            path: it fuses the elementwise work around the matmuls; the first updates pay
+            the compilation; docs/training.md has the measured speed-up). The numbers match
+            the eager path up to floating-point reassociation.
     """
 
     def __init__(

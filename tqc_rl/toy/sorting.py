@@ -77,8 +77,8 @@ def torch_sort(values: Tensor) -> Tensor:
 def column_sort(mode: SortMode, device: torch.device) -> Callable[[Tensor], Tensor]:
     """The sort of ``[n, L]`` columns for ``mode``.
 
-    ``"network"`` is the compiled sorting network (one compilation per shape and process,
-    about 25 s on this project's 2-core CPU); ``"torch"`` is ``torch.sort``; ``"auto"``
+    ``"network"`` is the compiled sorting network (one compilation per shape and process;
+    docs/toy.md has its cost); ``"torch"`` is ``torch.sort``; ``"auto"``
     picks the network on a CPU and ``torch.sort`` elsewhere (a GPU's sort is already fast).
     """
     if mode not in SORT_MODES:

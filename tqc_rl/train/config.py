@@ -73,8 +73,8 @@ class OptimConfig:
     critic_lr: float = 3e-4
     alpha_lr: float = 3e-4
     tau: float = 0.005
-    # torch.compile the update (tqc_rl.update.Updater's fast path): about 1.1-1.2x faster updates
-    # on CPU at the paper's sizes, after tens of seconds of compilation at the first update.
+    # torch.compile the update (tqc_rl.update.Updater's fast path, compiled at the first
+    # update); its measured speed-up is in docs/training.md.
     compile: bool = False
 
 
