@@ -1,13 +1,13 @@
 """The run directory: its layout, its creation and lock, and reading a run back.
 
-A run directory holds::
+A run directory holds (docs/training.md, "Run directory", has the whole list)::
 
     config.json               the resolved config (rewritten at each resume)
     checkpoints/checkpoint.pt the latest checkpoint (with its .sha256)
-    evaluations.csv           one line per evaluation: step,return
+    evaluations.csv           one line per evaluation: step,return_mean,return_std
     summary.json              the final score and timings, once the run completed
-    metrics/                  the logger's files (CSV, TensorBoard or W&B)
-    run.lock                  the lock of the process that trains it
+    metrics/                  the CSV or TensorBoard logger's files
+    run.lock                  the lock of the process that writes it
 
 :func:`new_run_dir` creates one, :func:`hold_run` locks it, :func:`load_run` reads its
 config and checkpoint back, and :func:`load_agent` rebuilds its trained agent.
