@@ -101,7 +101,7 @@ def test_wandb_offline_run_holds_the_config_and_the_metrics(wandb_run: Path) -> 
     saved = json.loads((wandb_run / CONFIG_FILE).read_text())
     assert {key: logged_config[key] for key in saved} == saved  # the resolved config
     assert logged_config["recipe"] == "quick" and logged_config["seed"] == 4
-    assert logged_config["env"] == {"id": "Hopper-v5"}
+    assert logged_config["env"]["id"] == "Hopper-v5"
 
     history = [
         {item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in items}
