@@ -16,24 +16,17 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SACLoss, SoftUpdate, TD3Loss
 
 from tqc_rl import make_actor, make_critic
-from tqc_rl.objectives import (
-    EnsembleSACLoss,
-    QuantileTD3Loss,
-    TD3Updater,
-    min_max_combination,
-)
-from tqc_rl.update import Updater
-from tqc_rl.variants import (
+from tqc_rl.modules import (
     BIG_CRITIC_CELLS,
     SMALL_CRITIC_CELLS,
-    VARIANT_NAMES,
-    build_variant,
     make_collection_policy,
     make_deterministic_actor,
     make_exploration_policy,
     make_torchrl_critics,
-    parse_variant,
 )
+from tqc_rl.objectives import EnsembleSACLoss, QuantileTD3Loss, min_max_combination
+from tqc_rl.update import TD3Updater, Updater
+from tqc_rl.variants import VARIANT_NAMES, build_variant, parse_variant
 
 OBS, ACT, BATCH = 3, 2, 6
 SPEC = Bounded(-1.0, 1.0, (ACT,))

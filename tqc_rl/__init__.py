@@ -1,8 +1,8 @@
 """tqc_rl: Truncated Quantile Critics as recombinable TorchRL components."""
 
 from tqc_rl.modules import EnsembleLinear, QuantileCriticEnsemble, make_actor, make_critic
-from tqc_rl.objectives import EnsembleSACLoss, QuantileTD3Loss, TD3Updater, TQCLoss
-from tqc_rl.update import Updater
+from tqc_rl.objectives import EnsembleSACLoss, QuantileTD3Loss, TQCLoss
+from tqc_rl.update import TD3Updater, Updater
 
 __all__ = [
     "EnsembleLinear",

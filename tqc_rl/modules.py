@@ -1,4 +1,5 @@
-"""Networks: the fused quantile-critic ensemble and the TanhNormal actor."""
+"""Networks: the fused quantile-critic ensemble, the TanhNormal actor, TD3's deterministic actor
+and its exploration policy, and scalar critics shaped for TorchRL's own losses."""
 
 from __future__ import annotations
 
@@ -6,14 +7,27 @@ import math
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import Tensor, nn
 from torchrl.data import Bounded, TensorSpec
 from torchrl.envs.utils import ExplorationType
-from torchrl.modules import MLP, ProbabilisticActor, TanhNormal
+from torchrl.modules import (
+    MLP,
+    AdditiveGaussianModule,
+    ProbabilisticActor,
+    SafeSequential,
+    TanhModule,
+    TanhNormal,
+)
+from torchrl.objectives import LossModule
+
+from tqc_rl.objectives.td3 import QuantileTD3Loss
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 HIDDEN_DTYPES = (None, torch.bfloat16)
+SMALL_CRITIC_CELLS = (256, 256)
+BIG_CRITIC_CELLS = (512, 512, 512)
+ACTOR_CELLS = (256, 256)
 
 
 def _check_positive(name: str, value: int) -> None:
@@ -293,3 +307,137 @@ def make_actor(
         return_log_prob=True,
         default_interaction_type=ExplorationType.RANDOM,
     )
+
+
+def make_deterministic_actor(
+    observation_dim: int,
+    action_spec: TensorSpec,
+    *,
+    num_cells: Sequence[int] = ACTOR_CELLS,
+    activation: type[nn.Module] = nn.ReLU,
+    in_keys: Sequence[str] = ("observation",),
+    device: torch.device | str | None = None,
+) -> SafeSequential:
+    """TD3's deterministic actor: MLP ``[*batch, obs] -> [*batch, A]``, tanh, rescaled.
+
+    Writes ``action = low + (high - low) (tanh(x) + 1) / 2`` (inside the spec's bounds);
+    its ``spec`` holds ``action_spec`` under ``"action"``. For collection, wrap it with
+    :func:`make_exploration_policy`.
+    """
+    spec = _check_action_spec(action_spec)
+    if device is not None:
+        spec = spec.to(device)
+    net = MLP(
+        in_features=observation_dim,
+        out_features=spec.shape[-1],
+        num_cells=list(num_cells),
+        activation_class=activation,
+        device=device,
+    )
+    return SafeSequential(
+        TensorDictModule(net, in_keys=list(in_keys), out_keys=["action_preactivation"]),
+        TanhModule(["action_preactivation"], ["action"], spec=spec),
+    )
+
+
+def make_exploration_policy(
+    actor: TensorDictModule, action_spec: TensorSpec, *, sigma: float = 0.1
+) -> TensorDictSequential:
+    """Collection policy of TD3: ``clamp(pi(s) + sigma * half_range * Normal(0, 1))``.
+
+    Fujimoto et al. use ``sigma = 0.1`` of the action bound. The noise is TorchRL's
+    ``AdditiveGaussianModule`` (constant ``sigma``) and is only added under
+    ``ExplorationType.RANDOM`` (the collector's default); under ``DETERMINISTIC`` (evaluation)
+    the policy is the bare actor.
+    """
+    spec = _check_action_spec(action_spec)
+    if sigma < 0:
+        raise ValueError(f"sigma must be >= 0, got {sigma}")
+    half_range = (spec.space.high - spec.space.low) / 2
+    noise = AdditiveGaussianModule(
+        spec,
+        sigma_init=float(sigma),
+        sigma_end=float(sigma),
+        annealing_num_steps=1,
+        std=half_range.tolist(),
+        device=half_range.device,
+    )
+    return TensorDictSequential(actor, noise)
+
+
+def make_collection_policy(
+    loss: LossModule, action_spec: TensorSpec, *, sigma: float = 0.1
+) -> TensorDictModuleBase:
+    """The policy that collects data for ``loss``, sharing the parameters it trains.
+
+    :class:`~tqc_rl.objectives.QuantileTD3Loss`: its deterministic actor with Gaussian
+    exploration noise (:func:`make_exploration_policy`); stochastic-actor losses (SAC, TQC):
+    the actor itself, which samples under ``ExplorationType.RANDOM``.
+    """
+    if isinstance(loss, QuantileTD3Loss):
+        return make_exploration_policy(loss.actor_network, action_spec, sigma=sigma)
+    return loss.actor_network
+
+
+class ScalarCritic(nn.Module):
+    """One critic of a :class:`QuantileCriticEnsemble` (``N = M = 1``) with TorchRL's shape.
+
+    ``forward(*inputs)``: inputs ``[*batch, d_i]`` (concatenated) -> ``[*batch, 1]``, the
+    shape ``torchrl.objectives.TD3Loss`` and ``SACLoss`` expect of their critic.
+    """
+
+    def __init__(
+        self,
+        in_features: int,
+        *,
+        num_cells: Sequence[int] = SMALL_CRITIC_CELLS,
+        activation: type[nn.Module] = nn.ReLU,
+        device: torch.device | str | None = None,
+    ) -> None:
+        super().__init__()
+        self.ensemble = QuantileCriticEnsemble(
+            in_features,
+            n_critics=1,
+            n_quantiles=1,
+            num_cells=num_cells,
+            activation=activation,
+            device=device,
+        )
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        return self.ensemble(*inputs).squeeze(-2)
+
+
+def make_torchrl_critics(
+    observation_dim: int,
+    action_dim: int,
+    *,
+    n_critics: int = 2,
+    num_cells: Sequence[int] = SMALL_CRITIC_CELLS,
+    activation: type[nn.Module] = nn.ReLU,
+    in_keys: Sequence[str] = ("observation", "action"),
+    out_key: str = "state_action_value",
+    device: torch.device | str | None = None,
+) -> list[TensorDictModule]:
+    """``n_critics`` independently initialised :class:`ScalarCritic` modules for TorchRL.
+
+    Pass the list as ``qvalue_network`` with ``num_qvalue_nets=n_critics`` to
+    ``torchrl.objectives.TD3Loss`` or ``SACLoss``: TorchRL stacks their parameters and
+    vmaps one module over them. (Passing one module instead makes TorchRL redraw the copies
+    uniformly inside each tensor's min/max, not as ``nn.Linear`` initialises them.)
+    """
+    if not isinstance(n_critics, int) or n_critics < 1:
+        raise ValueError(f"n_critics must be an integer >= 1, got {n_critics!r}")
+    return [
+        TensorDictModule(
+            ScalarCritic(
+                observation_dim + action_dim,
+                num_cells=num_cells,
+                activation=activation,
+                device=device,
+            ),
+            in_keys=list(in_keys),
+            out_keys=[out_key],
+        )
+        for _ in range(n_critics)
+    ]

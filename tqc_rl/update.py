@@ -1,10 +1,13 @@
-"""One gradient update of a TQC-style loss: loss, backward, optimizers, target update."""
+"""The updaters: one gradient update of a loss (loss, backward, optimizers, target update),
+and TD3's delayed variant."""
 
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import LossModule, SoftUpdate
+
+from tqc_rl.objectives.td3 import QuantileTD3Loss
 
 
 def _trainable(params: TensorDictBase) -> list[torch.Tensor]:
@@ -81,3 +84,71 @@ class Updater:
     def load_state_dict(self, state: dict) -> None:
         self.loss.load_state_dict(state["loss"])
         self.optimizer.load_state_dict(state["optimizer"])
+
+
+class TD3Updater(Updater):
+    """:class:`~tqc_rl.update.Updater` with TD3's delayed policy and target updates.
+
+    Every call updates the critics; every ``policy_delay``-th call (the 2nd, 4th, ... for
+    ``policy_delay=2``, as in Fujimoto et al.'s code) also updates the actor and then
+    soft-updates the target actor and critics. On the other calls the actor loss is only
+    evaluated (without gradient, so the outputs have the same keys every call): the actor's
+    gradients stay ``None`` and Adam leaves its parameters, moments and step count alone.
+
+    Args:
+        loss: a loss with ``qvalue_loss(batch)`` and ``actor_loss(batch)`` returning
+            ``(loss, metadata)``, e.g. :class:`~tqc_rl.objectives.QuantileTD3Loss`.
+
+    Keyword Args:
+        policy_delay: critic steps per actor/target step, ``>= 1`` (TD3: 2).
+        actor_lr, critic_lr: Adam learning rates.
+        tau: soft target update rate.
+        compile: run ``qvalue_loss`` and ``actor_loss`` (and their backward) through
+            ``torch.compile``, as :class:`~tqc_rl.update.Updater` does with the whole loss.
+    """
+
+    def __init__(
+        self,
+        loss: QuantileTD3Loss,
+        *,
+        policy_delay: int = 2,
+        actor_lr: float = 3e-4,
+        critic_lr: float = 3e-4,
+        tau: float = 0.005,
+        compile: bool = False,
+    ) -> None:
+        if not isinstance(policy_delay, int) or policy_delay < 1:
+            raise ValueError(f"policy_delay must be an integer >= 1, got {policy_delay!r}")
+        super().__init__(loss, actor_lr=actor_lr, critic_lr=critic_lr, tau=tau)
+        self.policy_delay = policy_delay
+        self.critic_steps = 0
+        self._qvalue_loss = torch.compile(loss.qvalue_loss) if compile else loss.qvalue_loss
+        self._actor_loss = torch.compile(loss.actor_loss) if compile else loss.actor_loss
+
+    def step(self, batch: TensorDictBase) -> TensorDict:
+        """Apply one critic update (and, when due, the actor and target updates).
+
+        Returns the detached ``loss_qvalue``, ``loss_actor`` (on this batch, whether or not
+        it was applied), ``q_mean`` and ``target_mean``.
+        """
+        self.critic_steps += 1
+        update_actor = self.critic_steps % self.policy_delay == 0
+        loss_qvalue, metadata = self._qvalue_loss(batch)
+        batch.set(self.loss.tensor_keys.priority, metadata.pop("td_error"))
+        with torch.set_grad_enabled(update_actor):
+            loss_actor, _ = self._actor_loss(batch)
+        total = loss_qvalue + loss_actor if update_actor else loss_qvalue
+        self.optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        self.optimizer.step()
+        if update_actor and self.target_updater is not None:
+            self.target_updater.step()
+        out = {"loss_qvalue": loss_qvalue, "loss_actor": loss_actor, **metadata}
+        return TensorDict(out, batch_size=[]).detach()
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), "critic_steps": self.critic_steps}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.critic_steps = int(state["critic_steps"])

@@ -11,7 +11,7 @@ from tqc_rl.objectives.functional import (
     truncate_atoms,
 )
 from tqc_rl.objectives.sac import EnsembleSACLoss
-from tqc_rl.objectives.td3 import QuantileTD3Loss, TD3Updater
+from tqc_rl.objectives.td3 import QuantileTD3Loss
 from tqc_rl.objectives.tqc import TQCLoss
 
 __all__ = [
@@ -19,7 +19,6 @@ __all__ = [
     "EnsembleSACLoss",
     "MaxEntropyLoss",
     "QuantileTD3Loss",
-    "TD3Updater",
     "TQCLoss",
     "auto_target_entropy",
     "critic_regression_loss",

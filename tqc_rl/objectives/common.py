@@ -21,13 +21,31 @@ from torch import Tensor
 from torch.func import functional_call
 from torchrl.data import Bounded, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.objectives.common import LossModule
+from torchrl.objectives import LossModule
 from torchrl.objectives.sac import compute_rsample_log_prob
-from torchrl.objectives.utils import ValueEstimators, _cache_values, default_value_kwargs
+from torchrl.objectives.utils import ValueEstimators, default_value_kwargs
 
 from tqc_rl.objectives.functional import max_td_error
 
 Reduction = Literal["mean", "sum", "none"]
+
+
+def reduce_loss(loss: Tensor, reduction: Reduction, weights: Tensor | None = None) -> Tensor:
+    """Reduce a per-sample loss ``[*B]`` over the batch, weighted by ``weights`` if given.
+
+    ``"mean"`` with weights is ``sum(w * loss) / sum(w)`` (importance-sampling correction of
+    prioritized replay), ``"sum"`` is ``sum(w * loss)``, ``"none"`` returns ``w * loss``.
+    ``weights`` has shape ``[*B]`` or ``[*B, 1]``. The same numbers as TorchRL's
+    ``LossModule`` reduction.
+    """
+    if weights is not None:
+        weights = _as_column(weights, loss.shape, "priority_weight").squeeze(-1)
+        loss = loss * weights
+    if reduction == "none":
+        return loss
+    if reduction == "sum":
+        return loss.sum()
+    return loss.mean() if weights is None else loss.sum() / weights.sum()
 
 
 def _as_column(value: Tensor, batch_shape: torch.Size, name: str) -> Tensor:
@@ -142,7 +160,9 @@ class EnsembleCriticLoss(LossModule):
         return self
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
-        pass  # the TD(0) target reads self.tensor_keys directly
+        # The hook LossModule.set_keys calls (torchrl has no public name for it); the TD(0)
+        # target reads self.tensor_keys directly, so there is nothing to forward.
+        pass
 
     @property
     def in_keys(self) -> list[NestedKey]:
@@ -157,9 +177,19 @@ class EnsembleCriticLoss(LossModule):
         return sorted(keys, key=str)
 
     @property
-    @_cache_values
-    def _cached_detached_qvalue_params(self):
+    def _detached_qvalue_params(self) -> TensorDictBase:
+        """The critics' parameters, detached: the actor's pass gives the critics no gradient."""
         return self.qvalue_network_params.detach()
+
+    def _priority_weight(self, tensordict: TensorDictBase) -> Tensor | None:
+        """``priority_weight`` of the batch when present and ``use_prioritized_weights`` allows."""
+        if self.use_prioritized_weights not in (True, "auto"):
+            return None
+        return tensordict.get(self.tensor_keys.priority_weight, None)
+
+    def _reduce(self, loss: Tensor, tensordict: TensorDictBase) -> Tensor:
+        """:func:`reduce_loss` of a per-sample loss with this loss's reduction and weights."""
+        return reduce_loss(loss, self.reduction, self._priority_weight(tensordict))
 
     @property
     def _target_qvalue_params(self) -> TensorDictParams:
@@ -224,6 +254,8 @@ def auto_target_entropy(action_spec: TensorSpec) -> float:
 class MaxEntropyLoss(EnsembleCriticLoss):
     """SAC-style loss: stochastic actor, learned temperature, shared forward pass.
 
+    As TorchRL's ``SACLoss``, :meth:`qvalue_loss`, :meth:`actor_loss` and :meth:`alpha_loss`
+    each return ``(loss, metadata)``; :meth:`forward` composes them in one pass.
     Subclasses define :meth:`_target` (target atoms and extra diagnostics),
     :meth:`_critic_loss` (per sample) and :meth:`_actor_value` (the value the actor
     maximises, from the frozen critics' atoms). The actor loss is
@@ -322,7 +354,7 @@ class MaxEntropyLoss(EnsembleCriticLoss):
             dist = self.actor_network.get_dist(tensordict)
             return compute_rsample_log_prob(dist)
 
-    def alpha_loss(self, log_prob: Tensor) -> Tensor:
+    def _temperature_loss(self, log_prob: Tensor) -> Tensor:
         """Per-sample temperature loss ``-log_alpha (log pi + target_entropy)``, ``[*B]``."""
         if self.fixed_alpha:
             return torch.zeros_like(log_prob)
@@ -351,29 +383,68 @@ class MaxEntropyLoss(EnsembleCriticLoss):
         """Target atoms ``[*B, K]`` of the critic loss."""
         return self._target(tensordict)[0]
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Compute every loss term on a batch of transitions with batch shape ``[*B]``."""
-        weights = self._maybe_get_priority_weight(tensordict)
+    def qvalue_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
+        """Critic loss, reduced, and its metadata (no gradient).
+
+        Metadata: ``td_error`` ``[*B]`` (largest over critics of ``|mean target - mean
+        atom|``; :meth:`forward` writes it under ``tensor_keys.priority``), ``q_mean`` (mean
+        predicted atom), ``target_mean`` (mean target atom) and the subclass's diagnostics.
+        """
         with torch.no_grad():
             target, diagnostics = self._target(tensordict)
         atoms = self._critic_atoms(tensordict, None, self.qvalue_network_params)
-        loss_qvalue = self._critic_loss(atoms, target)
-
-        action, log_prob = self._sample_action(tensordict)
-        actor_atoms = self._critic_atoms(tensordict, action, self._cached_detached_qvalue_params)
-        alpha = self.alpha
-        loss_actor = alpha * log_prob - self._actor_value(actor_atoms)
-        loss_alpha = self.alpha_loss(log_prob)
-
-        tensordict.set(self.tensor_keys.priority, max_td_error(atoms, target))
-        out = {
-            "loss_qvalue": self._reduce_loss(loss_qvalue, weights=weights),
-            "loss_actor": self._reduce_loss(loss_actor, weights=weights),
-            "loss_alpha": self._reduce_loss(loss_alpha, weights=weights),
-            "alpha": alpha,
-            "entropy": -log_prob.detach().mean(),
+        loss = self._reduce(self._critic_loss(atoms, target), tensordict)
+        metadata = {
+            "td_error": max_td_error(atoms, target),
             "q_mean": atoms.detach().mean(),
             "target_mean": target.mean(),
             **diagnostics,
+        }
+        return loss, metadata
+
+    def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
+        """Actor loss ``alpha log pi(a|s) - value``, reduced, critics frozen.
+
+        Metadata: ``log_prob`` ``[*B]``, detached, of the reparameterised actions drawn (as
+        TorchRL's ``SACLoss``); :meth:`forward` feeds it to the temperature loss.
+        """
+        action, log_prob = self._sample_action(tensordict)
+        atoms = self._critic_atoms(tensordict, action, self._detached_qvalue_params)
+        loss = self.alpha * log_prob - self._actor_value(atoms)
+        return self._reduce(loss, tensordict), {"log_prob": log_prob.detach()}
+
+    def alpha_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
+        """Temperature loss ``-log_alpha (log pi(a|s) + target_entropy)``, reduced.
+
+        Draws fresh actions from the actor (without gradient); :meth:`forward` reuses the
+        actor loss's draw instead. Metadata: ``alpha`` and ``entropy`` (``-mean log pi``),
+        detached; a fixed alpha gives a zero loss.
+        """
+        with torch.no_grad():
+            _, log_prob = self._sample_action(tensordict)
+        return self._alpha_loss_of(log_prob, tensordict)
+
+    def _alpha_loss_of(
+        self, log_prob: Tensor, tensordict: TensorDictBase
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        loss = self._reduce(self._temperature_loss(log_prob), tensordict)
+        return loss, {"alpha": self.alpha, "entropy": -log_prob.detach().mean()}
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Every loss term on a batch with batch shape ``[*B]``; writes ``td_error`` into it.
+
+        Composes :meth:`qvalue_loss`, :meth:`actor_loss` and the temperature loss on the
+        actor loss's actions, so each network runs once per pass as in TorchRL's ``SACLoss``.
+        """
+        loss_qvalue, metadata_qvalue = self.qvalue_loss(tensordict)
+        loss_actor, metadata_actor = self.actor_loss(tensordict)
+        loss_alpha, metadata_alpha = self._alpha_loss_of(metadata_actor["log_prob"], tensordict)
+        tensordict.set(self.tensor_keys.priority, metadata_qvalue.pop("td_error"))
+        out = {
+            "loss_qvalue": loss_qvalue,
+            "loss_actor": loss_actor,
+            "loss_alpha": loss_alpha,
+            **metadata_alpha,
+            **metadata_qvalue,
         }
         return TensorDict(out, batch_size=[])

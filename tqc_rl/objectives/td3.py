@@ -1,4 +1,4 @@
-"""QuantileTD3Loss: TD3 with the Q/B/T/P modifications of Appendix E, and its delayed updater."""
+"""QuantileTD3Loss: TD3 with the Q/B/T/P modifications of Appendix E."""
 
 from __future__ import annotations
 
@@ -18,7 +18,6 @@ from tqc_rl.objectives.functional import (
     min_max_combination,
     truncate_atoms,
 )
-from tqc_rl.update import Updater
 
 
 class QuantileTD3Loss(EnsembleCriticLoss):
@@ -48,11 +47,12 @@ class QuantileTD3Loss(EnsembleCriticLoss):
 
     The loss is stateless: :meth:`forward` returns both terms every call. TD3's delayed
     policy and target updates (every ``policy_delay`` critic steps) are applied by
-    :class:`TD3Updater`; :class:`tqc_rl.update.Updater` updates everything every step.
+    :class:`tqc_rl.update.TD3Updater`; :class:`tqc_rl.update.Updater` updates everything
+    every step.
 
     Args:
         actor_network: deterministic ``TensorDictModule`` writing ``action`` inside the
-            bounds (e.g. :func:`tqc_rl.variants.make_deterministic_actor`).
+            bounds (e.g. :func:`tqc_rl.modules.make_deterministic_actor`).
         qvalue_network: ``TensorDictModule`` writing ``state_action_value`` with shape
             ``[*batch, N, M]`` (e.g. :func:`tqc_rl.make_critic`).
 
@@ -75,28 +75,31 @@ class QuantileTD3Loss(EnsembleCriticLoss):
 
     The value estimator is TD(0): ``make_value_estimator(gamma=...)`` (default 0.99). The
     loss writes ``td_error`` (largest over critics of ``|mean target - mean atom|``) into
-    the input. Outputs: ``loss_qvalue``, ``loss_actor`` and, detached, ``q_mean`` (mean
-    predicted atom) and ``target_mean`` (mean target atom).
+    the input. :meth:`qvalue_loss` and :meth:`actor_loss` return each term as
+    ``(loss, metadata)``, as TorchRL's losses do. Outputs: ``loss_qvalue``, ``loss_actor``
+    and, detached, ``q_mean`` (mean predicted atom) and ``target_mean`` (mean target atom).
 
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl.data import Bounded
         >>> from tqc_rl import make_critic
-        >>> from tqc_rl.objectives import QuantileTD3Loss, TD3Updater
-        >>> from tqc_rl.variants import make_deterministic_actor
+        >>> from tqc_rl.modules import make_deterministic_actor
+        >>> from tqc_rl.objectives import QuantileTD3Loss
         >>> spec = Bounded(-1.0, 1.0, (2,))
         >>> loss = QuantileTD3Loss(make_deterministic_actor(3, spec),
         ...                        make_critic(3, 2, n_critics=5, n_quantiles=25),
         ...                        top_quantiles_to_drop_per_net=2, pooled=True)
         >>> _ = loss.make_value_estimator(gamma=0.99)
-        >>> updater = TD3Updater(loss, policy_delay=2)
         >>> batch = TensorDict({
         ...     "observation": torch.randn(4, 3), "action": spec.rand((4,)),
         ...     "next": {"observation": torch.randn(4, 3), "reward": torch.randn(4, 1),
         ...              "done": torch.zeros(4, 1, dtype=torch.bool),
         ...              "terminated": torch.zeros(4, 1, dtype=torch.bool)}}, [4])
-        >>> sorted(updater.step(batch).keys())  # 1st call: critics; 2nd: actor, targets too
+        >>> loss_qvalue, metadata = loss.qvalue_loss(batch)
+        >>> sorted(metadata)
+        ['q_mean', 'target_mean', 'td_error']
+        >>> sorted(loss(batch).keys())
         ['loss_actor', 'loss_qvalue', 'q_mean', 'target_mean']
     """
 
@@ -191,31 +194,38 @@ class QuantileTD3Loss(EnsembleCriticLoss):
             )
         return self.td0_target(tensordict, next_value)
 
-    def value_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
-        """Critic loss (reduced) and metadata; writes ``td_error`` into ``tensordict``."""
+    def qvalue_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
+        """Critic loss, reduced, and its metadata (no gradient).
+
+        Metadata: ``td_error`` ``[*B]`` (largest over critics of ``|mean target - mean
+        atom|``; :meth:`forward` writes it under ``tensor_keys.priority``), ``q_mean`` (mean
+        predicted atom) and ``target_mean`` (mean target atom).
+        """
         target = self.compute_target(tensordict)
         atoms = self._critic_atoms(tensordict, None, self.qvalue_network_params)
         loss = critic_regression_loss(atoms, target, quantile=self.quantile, kappa=self.kappa)
-        tensordict.set(self.tensor_keys.priority, max_td_error(atoms, target))
-        weights = self._maybe_get_priority_weight(tensordict)
-        metadata = {"q_mean": atoms.detach().mean(), "target_mean": target.mean()}
-        return self._reduce_loss(loss, weights=weights), metadata
+        metadata = {
+            "td_error": max_td_error(atoms, target),
+            "q_mean": atoms.detach().mean(),
+            "target_mean": target.mean(),
+        }
+        return self._reduce(loss, tensordict), metadata
 
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
-        """Actor loss ``-mean atom of Z(s, pi(s))`` (reduced), critics frozen."""
+        """Actor loss ``-mean atom of Z(s, pi(s))``, reduced, critics frozen; no metadata."""
         action = self._action(tensordict, self.actor_network_params)
-        atoms = self._critic_atoms(tensordict, action, self._cached_detached_qvalue_params)
+        atoms = self._critic_atoms(tensordict, action, self._detached_qvalue_params)
         if self.actor_objective == "first_critic":
             value = atoms[..., 0, :].mean(-1)
         else:
             value = atoms.mean(dim=(-2, -1))
-        weights = self._maybe_get_priority_weight(tensordict)
-        return self._reduce_loss(-value, weights=weights), {}
+        return self._reduce(-value, tensordict), {}
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Compute both loss terms on a batch of transitions with batch shape ``[*B]``."""
-        loss_qvalue, metadata = self.value_loss(tensordict)
+        """Both loss terms on a batch with batch shape ``[*B]``; writes ``td_error`` into it."""
+        loss_qvalue, metadata = self.qvalue_loss(tensordict)
         loss_actor, _ = self.actor_loss(tensordict)
+        tensordict.set(self.tensor_keys.priority, metadata.pop("td_error"))
         return TensorDict(
             {"loss_qvalue": loss_qvalue, "loss_actor": loss_actor, **metadata}, batch_size=[]
         )
@@ -253,70 +263,3 @@ def _check_switches(
         _check_drop(n_quantiles, drop_per_net)
     elif drop_per_net < 0:
         raise ValueError(f"top_quantiles_to_drop_per_net must be >= 0, got {drop_per_net}")
-
-
-class TD3Updater(Updater):
-    """:class:`~tqc_rl.update.Updater` with TD3's delayed policy and target updates.
-
-    Every call updates the critics; every ``policy_delay``-th call (the 2nd, 4th, ... for
-    ``policy_delay=2``, as in Fujimoto et al.'s code) also updates the actor and then
-    soft-updates the target actor and critics. On the other calls the actor loss is only
-    evaluated (without gradient, so the outputs have the same keys every call): the actor's
-    gradients stay ``None`` and Adam leaves its parameters, moments and step count alone.
-
-    Args:
-        loss: a loss with ``value_loss(batch)`` and ``actor_loss(batch)`` returning
-            ``(loss, metadata)``, e.g. :class:`QuantileTD3Loss`.
-
-    Keyword Args:
-        policy_delay: critic steps per actor/target step, ``>= 1`` (TD3: 2).
-        actor_lr, critic_lr: Adam learning rates.
-        tau: soft target update rate.
-        compile: run ``value_loss`` and ``actor_loss`` (and their backward) through
-            ``torch.compile``, as :class:`~tqc_rl.update.Updater` does with the whole loss.
-    """
-
-    def __init__(
-        self,
-        loss: QuantileTD3Loss,
-        *,
-        policy_delay: int = 2,
-        actor_lr: float = 3e-4,
-        critic_lr: float = 3e-4,
-        tau: float = 0.005,
-        compile: bool = False,
-    ) -> None:
-        if not isinstance(policy_delay, int) or policy_delay < 1:
-            raise ValueError(f"policy_delay must be an integer >= 1, got {policy_delay!r}")
-        super().__init__(loss, actor_lr=actor_lr, critic_lr=critic_lr, tau=tau)
-        self.policy_delay = policy_delay
-        self.critic_steps = 0
-        self._value_loss = torch.compile(loss.value_loss) if compile else loss.value_loss
-        self._actor_loss = torch.compile(loss.actor_loss) if compile else loss.actor_loss
-
-    def step(self, batch: TensorDictBase) -> TensorDict:
-        """Apply one critic update (and, when due, the actor and target updates).
-
-        Returns the detached ``loss_qvalue``, ``loss_actor`` (on this batch, whether or not
-        it was applied), ``q_mean`` and ``target_mean``.
-        """
-        self.critic_steps += 1
-        update_actor = self.critic_steps % self.policy_delay == 0
-        loss_qvalue, metadata = self._value_loss(batch)
-        with torch.set_grad_enabled(update_actor):
-            loss_actor, _ = self._actor_loss(batch)
-        total = loss_qvalue + loss_actor if update_actor else loss_qvalue
-        self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
-        self.optimizer.step()
-        if update_actor and self.target_updater is not None:
-            self.target_updater.step()
-        out = {"loss_qvalue": loss_qvalue, "loss_actor": loss_actor, **metadata}
-        return TensorDict(out, batch_size=[]).detach()
-
-    def state_dict(self) -> dict:
-        return {**super().state_dict(), "critic_steps": self.critic_steps}
-
-    def load_state_dict(self, state: dict) -> None:
-        super().load_state_dict(state)
-        self.critic_steps = int(state["critic_steps"])

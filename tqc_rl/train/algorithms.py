@@ -15,11 +15,11 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torchrl.data import TensorSpec
 
-from tqc_rl.modules import make_actor, make_critic
+from tqc_rl.modules import make_actor, make_collection_policy, make_critic
 from tqc_rl.objectives import TQCLoss
 from tqc_rl.train.config import CRITIC_HIDDEN_DTYPES, TrainConfig
 from tqc_rl.update import Updater
-from tqc_rl.variants import build_variant, make_collection_policy, parse_variant
+from tqc_rl.variants import build_variant, parse_variant
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,8 @@ from typing import Any
 
 import torch
 
-from tqc_rl.variants import ACTOR_CELLS, VARIANT_NAMES, parse_variant
+from tqc_rl.modules import ACTOR_CELLS
+from tqc_rl.variants import VARIANT_NAMES, parse_variant
 
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb")
 NON_FINITE_POLICIES = ("stop", "reset")
