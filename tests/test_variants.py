@@ -24,7 +24,8 @@ from tqc_rl.modules import (
     make_exploration_policy,
     make_torchrl_critics,
 )
-from tqc_rl.objectives import EnsembleSACLoss, QuantileTD3Loss, min_max_combination
+from tqc_rl.objectives import EnsembleSACLoss, QuantileTD3Loss, TQCLoss, min_max_combination
+from tqc_rl.objectives.common import reduce_loss
 from tqc_rl.update import TD3Updater, Updater
 from tqc_rl.variants import VARIANT_NAMES, build_variant, parse_variant
 
@@ -325,6 +326,132 @@ def test_reduction_and_prioritized_weights(name: str) -> None:
     for key in (key for key in weighted.keys() if key.startswith("loss_")):
         assert per_sample[key].shape == (BATCH,)
         torch.testing.assert_close(weighted[key], per_sample[key][2])
+
+
+# --- sub-losses: qvalue_loss, actor_loss, alpha_loss -------------------------------------
+
+SUB_LOSS_FACTORIES = {
+    "QTPTD3": LOSS_FACTORIES["QTPTD3"],
+    "kQ-SAC": LOSS_FACTORIES["kQ-SAC"],
+    "TQC": lambda: TQCLoss(
+        make_actor(OBS, SPEC, num_cells=TINY),
+        make_critic(OBS, ACT, n_critics=3, n_quantiles=5, num_cells=TINY),
+        top_quantiles_to_drop_per_net=2,
+    ),
+}
+SUB_LOSS_METADATA = {
+    "QTPTD3": ({"td_error", "q_mean", "target_mean"}, set(), None),
+    "kQ-SAC": ({"td_error", "q_mean", "target_mean"}, {"log_prob"}, {"alpha", "entropy"}),
+    "TQC": (
+        {"td_error", "q_mean", "target_mean", "dropped_atoms_sorted", "dropped_atoms"},
+        {"log_prob"},
+        {"alpha", "entropy"},
+    ),
+}
+
+
+def _sub_losses(loss, batch: TensorDict, seed: int) -> dict[str, tuple[Tensor, dict]]:
+    """Each sub-loss called alone, drawing the random numbers ``forward`` draws with ``seed``."""
+    torch.manual_seed(seed)
+    terms = {"loss_qvalue": loss.qvalue_loss(batch)}
+    state = torch.get_rng_state()
+    terms["loss_actor"] = loss.actor_loss(batch)
+    if hasattr(loss, "log_alpha"):
+        torch.set_rng_state(state)  # alpha_loss draws the actor loss's actions again
+        terms["loss_alpha"] = loss.alpha_loss(batch)
+    return terms
+
+
+def _grads(loss) -> list[Tensor]:
+    return [p.grad.clone() for p in loss.parameters() if p.grad is not None]
+
+
+@pytest.mark.parametrize("name", SUB_LOSS_FACTORIES)
+def test_sub_losses_equal_forward_and_give_its_gradients(name: str) -> None:
+    torch.manual_seed(0)
+    loss = SUB_LOSS_FACTORIES[name]()
+    batch = make_batch()
+    torch.manual_seed(1)
+    out = loss(batch.clone())
+    sum(value for key, value in out.items() if key.startswith("loss_")).backward()
+    expected_grads = _grads(loss)
+    loss.zero_grad(set_to_none=True)
+    terms = _sub_losses(loss, batch.clone(), seed=1)
+    assert set(terms) == {key for key in out.keys() if key.startswith("loss_")}
+    for key, (value, _) in terms.items():
+        torch.testing.assert_close(value, out[key], rtol=0, atol=0)
+    sum(value for value, _ in terms.values()).backward()
+    actual_grads = _grads(loss)
+    assert len(actual_grads) == len(expected_grads) > 0
+    for actual, expected in zip(actual_grads, expected_grads, strict=True):
+        torch.testing.assert_close(actual, expected)
+
+
+@pytest.mark.parametrize("name", SUB_LOSS_FACTORIES)
+def test_sub_loss_metadata(name: str) -> None:
+    torch.manual_seed(0)
+    loss = SUB_LOSS_FACTORIES[name]()
+    batch = make_batch()
+    alone = batch.clone()
+    terms = _sub_losses(loss, alone, seed=1)
+    assert "td_error" not in alone.keys()  # only forward (and TD3Updater) writes it
+    torch.manual_seed(1)
+    out = loss(batch)
+    qvalue_keys, actor_keys, alpha_keys = SUB_LOSS_METADATA[name]
+    assert set(terms["loss_qvalue"][1]) == qvalue_keys
+    assert set(terms["loss_actor"][1]) == actor_keys
+    if alpha_keys is None:
+        assert not hasattr(loss, "alpha_loss")
+    else:
+        assert set(terms["loss_alpha"][1]) == alpha_keys
+        assert terms["loss_actor"][1]["log_prob"].shape == (BATCH,)
+    metadata = {key: value for _, meta in terms.values() for key, value in meta.items()}
+    assert not any(value.requires_grad for value in metadata.values())
+    assert metadata["td_error"].shape == (BATCH,)
+    # forward writes td_error into the batch and returns the scalar metadata
+    assert set(out.keys()) == set(loss.out_keys)
+    assert set(out.keys()) - set(terms) == (qvalue_keys | (alpha_keys or set())) - {"td_error"}
+    torch.testing.assert_close(batch["td_error"], metadata["td_error"])
+
+
+@pytest.mark.parametrize("name", SUB_LOSS_FACTORIES)
+def test_forward_runs_each_network_as_often_as_its_terms_need(name: str) -> None:
+    torch.manual_seed(0)
+    loss = SUB_LOSS_FACTORIES[name]()
+    calls = {"actor": 0, "critic": 0}
+
+    def count(key):
+        def hook(*_):
+            calls[key] += 1
+
+        return hook
+
+    actor_layer = next(m for m in loss.actor_network.modules() if isinstance(m, nn.Linear))
+    actor_layer.register_forward_hook(count("actor"))
+    loss.qvalue_network.module.register_forward_hook(count("critic"))
+    loss(make_batch())
+    # actor at s' (target) and s (actor loss); critics at (s', a'), (s, a) and (s, pi(s))
+    assert calls == {"actor": 2, "critic": 3}
+
+
+def test_td3_updater_writes_td_error_and_returns_scalars() -> None:
+    torch.manual_seed(0)
+    batch = make_batch()
+    out = TD3Updater(LOSS_FACTORIES["QTD3"]()).step(batch)
+    assert sorted(out.keys()) == ["loss_actor", "loss_qvalue", "q_mean", "target_mean"]
+    assert batch["td_error"].shape == (BATCH,)
+
+
+def test_reduce_loss_weights_and_reductions() -> None:
+    values = torch.tensor([1.0, 2.0, 4.0])
+    weights = torch.tensor([0.0, 1.0, 3.0])
+    assert reduce_loss(values, "mean").item() == pytest.approx(7 / 3)
+    assert reduce_loss(values, "mean", weights).item() == pytest.approx(14 / 4)
+    assert reduce_loss(values, "mean", weights[:, None]).item() == pytest.approx(14 / 4)
+    assert reduce_loss(values, "sum", weights).item() == pytest.approx(14.0)
+    assert torch.equal(reduce_loss(values, "none", weights), values * weights)
+    with pytest.raises(ValueError, match="priority_weight must have shape"):
+        reduce_loss(values, "mean", torch.ones(2))
 
 
 # --- delayed policy and target updates ----------------------------------------------------
