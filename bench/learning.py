@@ -16,7 +16,7 @@ Settings, the same for both libraries (sb3 names in brackets):
 ==================  ==================================================================
 networks            actor and N critics ``--cells`` (2x256), ReLU; M = 25 atoms
 N                   ``--n-critics`` (2) [``policy_kwargs.n_critics``]
-d                   Table 6 per task (tqc_rl.train.recipes.PAPER_ENVIRONMENTS): Hopper 5,
+d                   Table 6 per task (each paper recipe in recipes/): Hopper 5,
                     HalfCheetah 0, Walker2d 2 [``top_quantiles_to_drop_per_net``]
 batch               256; replay capacity = ``--steps``, uniform, with replacement
 Adam                3e-4 for actor, critics and temperature
@@ -88,15 +88,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqc_rl.recipes._studies import STUDY_ENVIRONMENTS
 
 from tqc_rl.train.config import apply_overrides, parse_seeds
 from tqc_rl.train.loop import EVAL_SEED_OFFSET, EVALUATIONS_FILE, SUMMARY_FILE
 from tqc_rl.train.plotting import read_evaluations
-from tqc_rl.train.recipes import PAPER_ENVIRONMENTS, get_recipe
+from tqc_rl.train.recipes import get_recipe
 
 LIBS = ("tqc_rl", "sb3", "tqc_rl_bf16")
 # Table 6: env id -> (tqc_rl recipe, dropped atoms per critic d)
-TASKS = {env_id: (name, drop) for name, (env_id, drop, _, _) in PAPER_ENVIRONMENTS.items()}
+TASKS = {
+    config.env.id: (name, config.loss.top_quantiles_to_drop_per_net)
+    for name in STUDY_ENVIRONMENTS
+    for config in get_recipe(name).build()
+}
 DEFAULT_TASKS = "Hopper-v5,Walker2d-v5,HalfCheetah-v5"
 SETTINGS_FILE = "bench.json"
 TIMING_FILE = "timing.csv"  # one row per evaluation: eval wall seconds, process CPU so far

@@ -8,51 +8,38 @@ M in {10, 25, 50, 100} and the five environments are our choice. See docs/studie
     tqc-rl train appendix_d2 [key=value ...] [--seeds 0-9]    # the same runs
     tqc-rl sweep appendix_d2 --seeds 0-9                       # in parallel on Ray
     tqc-rl plot-study appendix_d2 runs/appendix_d2 -o appendix_d2.png
-
-The study lives in tqc_rl.train.studies. Values shared by every run
-(tests/test_train_recipes.py checks these lines against the registry):
-
-    recipe                = appendix_d2
-    algorithm             = tqc
-    seed                  = 0
-    random_steps          = 0
-    networks.actor_cells  = 256,256
-    loss.kappa            = 1.0
-    loss.gamma            = 0.99
-    replay.batch_size     = 256
-    replay.capacity       = 1000000
-    optim.actor_lr        = 0.0003
-    optim.critic_lr       = 0.0003
-    optim.alpha_lr        = 0.0003
-    optim.tau             = 0.005
-    optim.compile         = true
-    eval.interval         = 1000
-    eval.episodes         = 10
-    eval.final_window     = 100
-    networks.critic_cells = 512,512,512
-    networks.n_critics    = 5
-    loss.pooled           = true
-
-Runs, by label (tests/test_studies.py checks the labels; a/b/...: one value per environment;
-N critics, M atoms, d dropped per critic):
-
-    - M=10: M=10, d=2/0/1
-    - M=25: M=25, d=5/0/2
-    - M=50: M=50, d=10/0/4
-    - M=100: M=100, d=20/0/8
-
-Environments (Table 6 steps):
-
-    Hopper-v5: 3M steps
-    HalfCheetah-v5: 5M steps
-    Walker2d-v5: 5M steps
-    Ant-v5: 5M steps
-    Humanoid-v5: 10M steps
 """
 
-import sys
+from tqc_rl.recipes._paper import run_recipe
+from tqc_rl.recipes._studies import STUDY_ENVIRONMENTS, paper_run, runs_text, value_set
 
-from tqc_rl.cli import main
+from tqc_rl.train.config import TrainConfig
+
+TABLE_5_ATOMS = 25  # M of Table 5
+ATOMS = (10, 25, 50, 100)  # ours; d = round(d_Table6 * M / 25) (Figure 11)
+REPRODUCES = "TQC paper, Appendix D.2, Figure 11: " + runs_text(
+    f"TQC with M in {value_set(ATOMS)}, N=5, d=round(d_Table6 * M / 25)", len(ATOMS)
+)
+
+
+def scaled_drop(table_6_drop: int, n_quantiles: int) -> int:
+    """``d`` for ``M`` atoms keeping Table 6's proportion ``d / 25``: ``round(d * M / 25)``."""
+    return round(table_6_drop * n_quantiles / TABLE_5_ATOMS)
+
+
+def build() -> list[TrainConfig]:
+    runs = []
+    for environment in STUDY_ENVIRONMENTS:
+        for n_quantiles in ATOMS:
+            config = paper_run("appendix_d2", environment, f"M={n_quantiles}")
+            config.networks.n_quantiles = n_quantiles
+            loss = config.loss
+            loss.top_quantiles_to_drop_per_net = scaled_drop(
+                loss.top_quantiles_to_drop_per_net, n_quantiles
+            )
+            runs.append(config)
+    return runs
+
 
 if __name__ == "__main__":
-    sys.exit(main(["train", "appendix_d2", *sys.argv[1:]]))
+    run_recipe(__file__)

@@ -9,54 +9,49 @@ QTPTD3 and QBTPTD3 run only with d = 2. See docs/studies.md.
     tqc-rl train appendix_e [key=value ...] [--seeds 0-9]    # the same runs
     tqc-rl sweep appendix_e --seeds 0-9                       # in parallel on Ray
     tqc-rl plot-study appendix_e runs/appendix_e -o appendix_e.png
-
-The study lives in tqc_rl.train.studies. Values shared by every run
-(tests/test_train_recipes.py checks these lines against the registry):
-
-    recipe               = appendix_e
-    algorithm            = variant
-    seed                 = 0
-    random_steps         = 25000
-    networks.actor_cells = 256,256
-    loss.kappa           = 1.0
-    loss.gamma           = 0.99
-    replay.batch_size    = 256
-    replay.capacity      = 1000000
-    optim.actor_lr       = 0.0003
-    optim.critic_lr      = 0.0003
-    optim.alpha_lr       = 0.0003
-    optim.tau            = 0.005
-    optim.compile        = true
-    eval.interval        = 1000
-    eval.episodes        = 10
-    eval.final_window    = 100
-
-Runs, by label (tests/test_studies.py checks the labels; a/b/...: one value per environment;
-N critics, M atoms, d dropped per critic):
-
-    - TD3: TD3, critics 2x256, N=2, M=1, d=0, pooled=false
-    - BTD3: BTD3, critics 3x512, N=2, M=1, d=0, pooled=false
-    - QTD3: QTD3, critics 2x256, N=5, M=25, d=0, pooled=false
-    - QBTD3: QBTD3, critics 3x512, N=5, M=25, d=0, pooled=false
-    - QTTD3 d=0: QTTD3, critics 2x256, N=5, M=25, d=0, pooled=false
-    - QTTD3 d=2: QTTD3, critics 2x256, N=5, M=25, d=2, pooled=false
-    - QBTTD3 d=0: QBTTD3, critics 3x512, N=5, M=25, d=0, pooled=false
-    - QBTTD3 d=2: QBTTD3, critics 3x512, N=5, M=25, d=2, pooled=false
-    - QTPTD3 d=2: QTPTD3, critics 2x256, N=5, M=25, d=2, pooled=true
-    - QBTPTD3 d=2: QBTPTD3, critics 3x512, N=5, M=25, d=2, pooled=true
-
-Environments (Table 6 steps):
-
-    Hopper-v5: 3M steps
-    HalfCheetah-v5: 5M steps
-    Walker2d-v5: 5M steps
-    Ant-v5: 5M steps
-    Humanoid-v5: 10M steps
 """
 
-import sys
+from tqc_rl.recipes._paper import run_recipe
+from tqc_rl.recipes._studies import STUDY_ENVIRONMENTS, runs_text, variant_run
 
-from tqc_rl.cli import main
+from tqc_rl.train.config import TrainConfig
+from tqc_rl.variants import parse_variant
+
+# Figure 13: TD3 with Q, B, T and P, d in {0, 2}. BTD3 is ours (the B switch alone). With
+# d = 0 the P switch changes nothing (nothing is dropped, see docs/variants.md), so only
+# the T variants without P run at d = 0. (name, d): d None for the variants without T.
+RUNS: tuple[tuple[str, int | None], ...] = (
+    ("TD3", None),
+    ("BTD3", None),
+    ("QTD3", None),
+    ("QBTD3", None),
+    ("QTTD3", 0),
+    ("QTTD3", 2),
+    ("QBTTD3", 0),
+    ("QBTTD3", 2),
+    ("QTPTD3", 2),
+    ("QBTPTD3", 2),
+)
+QUANTILE_CRITICS, SCALAR_CRITICS = 5, 2  # N of the Q variants and of TD3, BTD3
+REPRODUCES = "TQC paper, Appendix E, Figure 13: " + runs_text(
+    "TD3 with Q/B/T/P, d in {0, 2}, N=5 (TD3, BTD3: 2), M=25", len(RUNS)
+)
+
+
+def build() -> list[TrainConfig]:
+    return [
+        variant_run(
+            "appendix_e",
+            environment,
+            name if drop is None else f"{name} d={drop}",
+            name,
+            n_critics=QUANTILE_CRITICS if parse_variant(name).quantile else SCALAR_CRITICS,
+            drop=drop,
+        )
+        for environment in STUDY_ENVIRONMENTS
+        for name, drop in RUNS
+    ]
+
 
 if __name__ == "__main__":
-    sys.exit(main(["train", "appendix_e", *sys.argv[1:]]))
+    run_recipe(__file__)

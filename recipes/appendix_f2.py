@@ -9,67 +9,29 @@ docs/studies.md.
     tqc-rl train appendix_f2 [key=value ...] [--seeds 0-9]    # the same runs
     tqc-rl sweep appendix_f2 --seeds 0-9                       # in parallel on Ray
     tqc-rl plot-study appendix_f2 runs/appendix_f2 -o appendix_f2.png
-
-The study lives in tqc_rl.train.studies. Values shared by every run
-(tests/test_train_recipes.py checks these lines against the registry):
-
-    recipe                             = appendix_f2
-    algorithm                          = variant
-    seed                               = 0
-    random_steps                       = 0
-    networks.actor_cells               = 256,256
-    loss.kappa                         = 1.0
-    loss.gamma                         = 0.99
-    replay.batch_size                  = 256
-    replay.capacity                    = 1000000
-    optim.actor_lr                     = 0.0003
-    optim.critic_lr                    = 0.0003
-    optim.alpha_lr                     = 0.0003
-    optim.tau                          = 0.005
-    optim.compile                      = true
-    eval.interval                      = 1000
-    eval.episodes                      = 10
-    eval.final_window                  = 100
-    networks.n_critics                 = 2
-    loss.top_quantiles_to_drop_per_net = 0
-    loss.pooled                        = false
-
-Runs, by label (tests/test_studies.py checks the labels; a/b/...: one value per environment;
-N critics, M atoms, d dropped per critic):
-
-    - SAC k=0: SAC, critics 2x256, M=1, k=0
-    - SAC k=0.25: SAC, critics 2x256, M=1, k=0.25
-    - SAC k=0.5: SAC, critics 2x256, M=1, k=0.5
-    - SAC k=0.75: SAC, critics 2x256, M=1, k=0.75
-    - SAC k=1: SAC, critics 2x256, M=1, k=1
-    - BSAC k=0: BSAC, critics 3x512, M=1, k=0
-    - BSAC k=0.25: BSAC, critics 3x512, M=1, k=0.25
-    - BSAC k=0.5: BSAC, critics 3x512, M=1, k=0.5
-    - BSAC k=0.75: BSAC, critics 3x512, M=1, k=0.75
-    - BSAC k=1: BSAC, critics 3x512, M=1, k=1
-    - QSAC k=0: QSAC, critics 2x256, M=25, k=0
-    - QSAC k=0.25: QSAC, critics 2x256, M=25, k=0.25
-    - QSAC k=0.5: QSAC, critics 2x256, M=25, k=0.5
-    - QSAC k=0.75: QSAC, critics 2x256, M=25, k=0.75
-    - QSAC k=1: QSAC, critics 2x256, M=25, k=1
-    - QBSAC k=0: QBSAC, critics 3x512, M=25, k=0
-    - QBSAC k=0.25: QBSAC, critics 3x512, M=25, k=0.25
-    - QBSAC k=0.5: QBSAC, critics 3x512, M=25, k=0.5
-    - QBSAC k=0.75: QBSAC, critics 3x512, M=25, k=0.75
-    - QBSAC k=1: QBSAC, critics 3x512, M=25, k=1
-
-Environments (Table 6 steps):
-
-    Hopper-v5: 3M steps
-    HalfCheetah-v5: 5M steps
-    Walker2d-v5: 5M steps
-    Ant-v5: 5M steps
-    Humanoid-v5: 10M steps
 """
 
-import sys
+from tqc_rl.recipes._paper import run_recipe
+from tqc_rl.recipes._studies import STUDY_ENVIRONMENTS, runs_text, value_set, variant_run
 
-from tqc_rl.cli import main
+from tqc_rl.train.config import TrainConfig
+
+VARIANTS = ("SAC", "BSAC", "QSAC", "QBSAC")
+KS = (0.0, 0.25, 0.5, 0.75, 1.0)  # ours: k in [0, 1] (Figures 16, 17)
+CRITICS = 2
+REPRODUCES = "TQC paper, Appendix F.2, Figures 16-17: " + runs_text(
+    f"k-SAC, kQ-SAC (SAC, BSAC, QSAC, QBSAC) with k in {value_set(KS)}", len(VARIANTS) * len(KS)
+)
+
+
+def build() -> list[TrainConfig]:
+    return [
+        variant_run("appendix_f2", environment, f"{name} k={k:g}", name, n_critics=CRITICS, k=k)
+        for environment in STUDY_ENVIRONMENTS
+        for name in VARIANTS
+        for k in KS
+    ]
+
 
 if __name__ == "__main__":
-    sys.exit(main(["train", "appendix_f2", *sys.argv[1:]]))
+    run_recipe(__file__)

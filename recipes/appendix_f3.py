@@ -8,50 +8,28 @@ The five environments are our choice. See docs/studies.md.
     tqc-rl train appendix_f3 [key=value ...] [--seeds 0-9]    # the same runs
     tqc-rl sweep appendix_f3 --seeds 0-9                       # in parallel on Ray
     tqc-rl plot-study appendix_f3 runs/appendix_f3 -o appendix_f3.png
-
-The study lives in tqc_rl.train.studies. Values shared by every run
-(tests/test_train_recipes.py checks these lines against the registry):
-
-    recipe               = appendix_f3
-    algorithm            = variant
-    seed                 = 0
-    random_steps         = 0
-    networks.actor_cells = 256,256
-    loss.kappa           = 1.0
-    loss.gamma           = 0.99
-    replay.batch_size    = 256
-    replay.capacity      = 1000000
-    optim.actor_lr       = 0.0003
-    optim.critic_lr      = 0.0003
-    optim.alpha_lr       = 0.0003
-    optim.tau            = 0.005
-    optim.compile        = true
-    eval.interval        = 1000
-    eval.episodes        = 10
-    eval.final_window    = 100
-    networks.n_quantiles = 25
-    loss.pooled          = true
-
-Runs, by label (tests/test_studies.py checks the labels; a/b/...: one value per environment;
-N critics, M atoms, d dropped per critic):
-
-    - TQC-small N=2: TQC-small, critics 2x256, N=2, d=5/0/2
-    - TQC-small N=5: TQC-small, critics 2x256, N=5, d=5/0/2
-    - TQC N=2: TQC, critics 3x512, N=2, d=5/0/2
-    - TQC N=5: TQC, critics 3x512, N=5, d=5/0/2
-
-Environments (Table 6 steps):
-
-    Hopper-v5: 3M steps
-    HalfCheetah-v5: 5M steps
-    Walker2d-v5: 5M steps
-    Ant-v5: 5M steps
-    Humanoid-v5: 10M steps
 """
 
-import sys
+from tqc_rl.recipes._paper import run_recipe
+from tqc_rl.recipes._studies import STUDY_ENVIRONMENTS, runs_text, variant_run
 
-from tqc_rl.cli import main
+from tqc_rl.train.config import TrainConfig
+
+VARIANTS = ("TQC-small", "TQC")
+CRITICS = (2, 5)  # Figure 18
+REPRODUCES = "TQC paper, Appendix F.3, Figure 18: " + runs_text(
+    "TQC-small (2x256) and TQC (3x512) with N in {2, 5}", len(VARIANTS) * len(CRITICS)
+)
+
+
+def build() -> list[TrainConfig]:
+    return [
+        variant_run("appendix_f3", environment, f"{name} N={n_critics}", name, n_critics=n_critics)
+        for environment in STUDY_ENVIRONMENTS
+        for name in VARIANTS
+        for n_critics in CRITICS
+    ]
+
 
 if __name__ == "__main__":
-    sys.exit(main(["train", "appendix_f3", *sys.argv[1:]]))
+    run_recipe(__file__)

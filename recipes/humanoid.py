@@ -1,37 +1,20 @@
-"""TQC on Humanoid-v5 as in the paper: Table 5 hyperparameters, Table 6: d = 2, 1e7 steps.
+"""TQC on Humanoid-v5 as in the paper, with Table 5 and its Table 6 row.
 
 Gymnasium v5 stands in for the paper's v3 (which needs mujoco-py); see docs/training.md.
 
     python recipes/humanoid.py [key=value ...]
     tqc-rl train humanoid [key=value ...]        # the same run
-
-The recipe lives in tqc_rl.train.recipes; its values (tests/test_train_recipes.py checks
-that these lines match the registry):
-
-    env.id                             = Humanoid-v5
-    total_steps                        = 10000000
-    loss.top_quantiles_to_drop_per_net = 2
-    networks.n_critics                 = 5
-    networks.n_quantiles               = 25
-    networks.critic_cells              = 512,512,512
-    networks.actor_cells               = 256,256
-    loss.kappa                         = 1.0
-    loss.gamma                         = 0.99
-    replay.batch_size                  = 256
-    replay.capacity                    = 1000000
-    optim.actor_lr                     = 0.0003
-    optim.critic_lr                    = 0.0003
-    optim.alpha_lr                     = 0.0003
-    optim.tau                          = 0.005
-    optim.compile                      = true
-    random_steps                       = 0
-    eval.interval                      = 1000
-    eval.episodes                      = 10
 """
 
-import sys
+from tqc_rl.recipes._paper import paper_config, paper_description, run_recipe
 
-from tqc_rl.cli import main
+ENV_ID, DROP_PER_NET, TOTAL_STEPS = "Humanoid-v5", 2, 10_000_000  # Table 6, on Gymnasium v5
+REPRODUCES = paper_description(ENV_ID, DROP_PER_NET, TOTAL_STEPS, score="Humanoid 9.5k")
+
+
+def build():
+    return [paper_config("humanoid", ENV_ID, DROP_PER_NET, TOTAL_STEPS)]
+
 
 if __name__ == "__main__":
-    sys.exit(main(["train", "humanoid", *sys.argv[1:]]))
+    run_recipe(__file__)

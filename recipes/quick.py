@@ -5,35 +5,48 @@ curves) learning visibly within minutes; see docs/training.md for a measured run
 
     python recipes/quick.py [key=value ...]
     tqc-rl train quick [key=value ...]        # the same run
-
-The recipe lives in tqc_rl.train.recipes; its values (tests/test_train_recipes.py checks
-that these lines match the registry):
-
-    env.id                             = Pendulum-v1
-    total_steps                        = 10000
-    loss.top_quantiles_to_drop_per_net = 2
-    networks.n_critics                 = 2
-    networks.n_quantiles               = 25
-    networks.critic_cells              = 64,64
-    networks.actor_cells               = 64,64
-    loss.kappa                         = 1.0
-    loss.gamma                         = 0.99
-    replay.batch_size                  = 128
-    replay.capacity                    = 100000
-    optim.actor_lr                     = 0.001
-    optim.critic_lr                    = 0.001
-    optim.alpha_lr                     = 0.001
-    optim.tau                          = 0.005
-    random_steps                       = 0
-    eval.interval                      = 1000
-    eval.episodes                      = 5
-    eval.final_window                  = 5
-    num_threads                        = 1
 """
 
-import sys
+from tqc_rl.recipes._paper import run_recipe
 
-from tqc_rl.cli import main
+from tqc_rl.train.config import (
+    CheckpointConfig,
+    EnvConfig,
+    EvalConfig,
+    LoggingConfig,
+    LossConfig,
+    NetworkConfig,
+    OptimConfig,
+    ReplayConfig,
+    TrainConfig,
+)
+
+REPRODUCES = (
+    "quick start, minutes on a 2-core CPU: Pendulum-v1, small networks, N=2, lr 1e-3 "
+    "(return about -1500 -> -200 within 5k steps)"
+)
+
+
+def build() -> list[TrainConfig]:
+    return [
+        TrainConfig(
+            recipe="quick",
+            num_threads=1,
+            total_steps=10_000,
+            random_steps=0,
+            env=EnvConfig(id="Pendulum-v1"),
+            networks=NetworkConfig(
+                actor_cells=(64, 64), critic_cells=(64, 64), n_critics=2, n_quantiles=25
+            ),
+            loss=LossConfig(top_quantiles_to_drop_per_net=2),
+            replay=ReplayConfig(capacity=100_000, batch_size=128),
+            optim=OptimConfig(actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3),
+            eval=EvalConfig(interval=1000, episodes=5, final_window=5),
+            logging=LoggingConfig(interval=250),
+            checkpoint=CheckpointConfig(interval=2000),
+        )
+    ]
+
 
 if __name__ == "__main__":
-    sys.exit(main(["train", "quick", *sys.argv[1:]]))
+    run_recipe(__file__)

@@ -37,8 +37,9 @@ from tqc_rl.diagnostics.overestimation import (
     sample_state_actions,
 )
 from tqc_rl.train import apply_overrides, get_recipe, train
+from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
+from tqc_rl.train.config import TrainConfig
 from tqc_rl.train.env import make_env, make_gym_env
-from tqc_rl.variants import build_variant
 
 
 class DriftEnv(gymnasium.Env):
@@ -202,7 +203,8 @@ def test_value_estimate_per_loss_type() -> None:
     spec = Bounded(-1.0, 1.0, (2,))
     observation, action = torch.randn(7, 3), spec.rand((7,))
     for name in ("TQC-small", "SAC", "QTD3"):
-        loss, _ = build_variant(name, 3, spec, n_critics=3)
+        config = apply_overrides(TrainConfig(), [f"variant={name}", "networks.n_critics=3"])
+        loss = build_algorithm(config, EnvSpecs(3, spec)).updater.loss
         with loss.qvalue_network_params.to_module(loss.qvalue_network):
             inputs = TensorDict({"observation": observation, "action": action}, [7])
             atoms = loss.qvalue_network(inputs)["state_action_value"]

@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from test_train_resume import assert_same_state, logged_metrics
 from torchrl.data import Bounded
 
 from tqc_rl.cli import main
 from tqc_rl.train import TrainConfig, resume, train
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
-from tqc_rl.train.checkpoint import load_checkpoint
+from tqc_rl.train.checkpoint import file_digest, load_checkpoint, write_checksums
 from tqc_rl.train.config import (
     apply_overrides,
     config_from_dict,
@@ -24,7 +27,9 @@ from tqc_rl.train.config import (
 from tqc_rl.train.loop import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
 from tqc_rl.train.plotting import plot_study
 from tqc_rl.train.recipes import RECIPES
-from tqc_rl.train.studies import STUDIES
+from tqc_rl.variants import variant_name
+
+STUDIES = [name for name in RECIPES if name.startswith("appendix_")]
 
 RECIPES_DIR = Path(__file__).resolve().parents[1] / "recipes"
 TABLE_6 = {"Hopper-v5": (5, 3_000_000), "HalfCheetah-v5": (0, 5_000_000),
@@ -34,7 +39,7 @@ FIVE = [(env_id, 0) for env_id in TABLE_6]
 SMALL, BIG = (256, 256), (512, 512, 512)
 SMOKE = [
     "total_steps=100",
-    "networks.critic_cells=8",  # variants keep their 2x256 actor (build_variant fixes it)
+    "networks.critic_cells=8",  # the studies' 2x256 actors are kept
     "replay.batch_size=16",
     "replay.capacity=200",
     "eval.interval=50",
@@ -47,27 +52,31 @@ SMOKE = [
 ]
 
 
-def tqc(n: int = 5, m: int = 25, d: int | None = None) -> tuple:
-    """A run's description (see :func:`described`) for ``algorithm=tqc``."""
-    return ("tqc", None, n, m, d, BIG, True, None)
+TABLE_6_D = "Table 6"  # stands for the environment's d in an expected run
+
+
+def tqc(n: int = 5, m: int = 25, d: int | str = TABLE_6_D) -> tuple:
+    """A run's description (see :func:`described`) for the paper's TQC."""
+    return ("tqc", "TQC", n, m, d, BIG, True, None)
 
 
 def variant(
     name: str,
     n: int,
     m: int,
-    d: int | None,
+    d: int | str | None,
     cells: tuple,
     pooled: bool = False,
     k: float | None = None,
 ) -> tuple:
-    """A run's description for ``algorithm=variant``."""
-    return ("variant", name, n, m, d, cells, pooled, k)
+    """A run's description for the named variant ``name`` (its algorithm: the family)."""
+    family = "td3" if name.endswith("TD3") else "sac" if name.endswith("SAC") else "tqc"
+    return (family, name, n, m, d, cells, pooled, k)
 
 
 def described(config: TrainConfig) -> tuple:
-    """(algorithm, variant, N, M, d, critic cells, pooled, k) of a run."""
-    return (config.algorithm, config.variant, config.networks.n_critics,
+    """(algorithm, variant name, N, M, d, critic cells, pooled, k) of a run."""
+    return (config.algorithm, variant_name(config), config.networks.n_critics,
             config.networks.n_quantiles, config.loss.top_quantiles_to_drop_per_net,
             config.networks.critic_cells, config.loss.pooled, config.loss.k)  # fmt: skip
 
@@ -75,7 +84,7 @@ def described(config: TrainConfig) -> tuple:
 def expected_runs(study: str) -> dict[tuple[str, str, int], tuple]:
     """What docs/studies.md says each study runs: (label, env id, random steps) -> run.
 
-    ``d=None`` stands for the environment's Table 6 value.
+    ``d=TABLE_6_D`` stands for the environment's Table 6 value, ``d=None`` for no truncation.
     """
     if study == "appendix_d1":
         table = {f"N={n}": tqc(n=n, d=2) for n in (1, 2, 3, 5, 10)}
@@ -90,10 +99,10 @@ def expected_runs(study: str) -> dict[tuple[str, str, int], tuple]:
         return runs
     elif study == "appendix_e":
         table = {
-            "TD3": variant("TD3", 2, 1, 0, SMALL),
-            "BTD3": variant("BTD3", 2, 1, 0, BIG),
-            "QTD3": variant("QTD3", 5, 25, 0, SMALL),
-            "QBTD3": variant("QBTD3", 5, 25, 0, BIG),
+            "TD3": variant("TD3", 2, 1, None, SMALL),
+            "BTD3": variant("BTD3", 2, 1, None, BIG),
+            "QTD3": variant("QTD3", 5, 25, None, SMALL),
+            "QBTD3": variant("QBTD3", 5, 25, None, BIG),
             "QTTD3 d=0": variant("QTTD3", 5, 25, 0, SMALL),
             "QTTD3 d=2": variant("QTTD3", 5, 25, 2, SMALL),
             "QBTTD3 d=0": variant("QBTTD3", 5, 25, 0, BIG),
@@ -103,13 +112,13 @@ def expected_runs(study: str) -> dict[tuple[str, str, int], tuple]:
         }
     elif study == "appendix_f1":
         table = {
-            f"{name} N={n}": variant(name, n, 1, 0, cells)
+            f"{name} N={n}": variant(name, n, 1, None, cells)
             for name, cells in (("SAC", SMALL), ("BSAC", BIG))
             for n in (2, 3, 4, 6)
         }
     elif study == "appendix_f2":
         table = {
-            f"{name} k={k:g}": variant(name, 2, m, 0, cells, k=k)
+            f"{name} k={k:g}": variant(name, 2, m, None, cells, k=k)
             for name, m, cells in (
                 ("SAC", 1, SMALL),
                 ("BSAC", 1, BIG),
@@ -121,7 +130,7 @@ def expected_runs(study: str) -> dict[tuple[str, str, int], tuple]:
     else:
         assert study == "appendix_f3"
         table = {
-            f"{name} N={n}": variant(name, n, 25, None, cells, pooled=True)
+            f"{name} N={n}": variant(name, n, 25, TABLE_6_D, cells, pooled=True)
             for name, cells in (("TQC-small", SMALL), ("TQC", BIG))
             for n in (2, 5)
         }
@@ -152,7 +161,7 @@ def test_study_expands_into_its_documented_runs(study: str) -> None:
         run = expected[key]
         if study == "appendix_d2":  # d scaled with M to keep Table 6's proportion d / 25
             run = (*run[:4], round(drop * config.networks.n_quantiles / 25), *run[5:])
-        elif run[4] is None:
+        elif run[4] == TABLE_6_D:
             run = (*run[:4], drop, *run[5:])
         assert described(config) == run, key
         assert (config.recipe, config.seed, config.total_steps) == (study, 0, steps)
@@ -169,24 +178,35 @@ def test_d2_drops_keep_the_proportion_of_table_6() -> None:
     assert {drops["HalfCheetah-v5", m] for m in (10, 25, 50, 100)} == {0}
 
 
+def test_study_file_runs_like_the_cli(tmp_path: Path, capsys) -> None:
+    """``python recipes/appendix_f3.py ...`` is ``tqc-rl train appendix_f3 ...``."""
+    overrides = ["seed=2", "--print-config"]
+    assert main(["train", "appendix_f3", *overrides]) == 0
+    from_cli = json.loads(capsys.readouterr().out)
+    script = subprocess.run(
+        [sys.executable, str(RECIPES_DIR / "appendix_f3.py"), *overrides],
+        capture_output=True, text=True, cwd=tmp_path, check=True,
+    )  # fmt: skip
+    assert json.loads(script.stdout) == from_cli
+    assert len(from_cli) == len(RECIPES["appendix_f3"].build()) and from_cli[0]["seed"] == 2
+
+
 @pytest.mark.parametrize("study", STUDIES)
-def test_study_file_lists_its_labels_and_is_listed(study: str, capsys) -> None:
-    text = (RECIPES_DIR / f"{study}.py").read_text()
-    labels = list(dict.fromkeys(config.label for config in RECIPES[study].build()))
-    assert re.findall(r"^    - ([^:]+):", text, flags=re.M) == labels
-    assert f'main(["train", "{study}", *sys.argv[1:]])' in text
+def test_study_is_listed_with_its_figure(study: str, capsys) -> None:
     assert main(["list"]) == 0
     (line,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith(study)]
     assert re.search(r"Figures? \d+", line)
+    labels = {config.label for config in RECIPES[study].build()}
+    assert f"{len(labels)} runs x" in line
 
 
 def first_environment_runs() -> list[TrainConfig]:
-    """Each study's distinct (algorithm, variant, random start) on its first environment."""
+    """Each study's distinct (variant, random start) on its first environment."""
     runs = []
     for study in STUDIES:
         seen = set()
         for config in RECIPES[study].build():
-            key = (config.algorithm, config.variant, config.random_steps > 0)
+            key = (variant_name(config), config.random_steps > 0)
             if key not in seen and (config.env.id == "Hopper-v5" or config.random_steps):
                 seen.add(key)
                 runs.append(config)
@@ -197,9 +217,9 @@ SMOKE_RUNS = first_environment_runs()
 
 
 def test_smoke_runs_cover_every_variant_of_every_study() -> None:
-    covered = {(config.recipe, config.variant or config.algorithm) for config in SMOKE_RUNS}
+    covered = {(config.recipe, variant_name(config)) for config in SMOKE_RUNS}
     for study in STUDIES:
-        names = {config.variant or config.algorithm for config in RECIPES[study].build()}
+        names = {variant_name(config) for config in RECIPES[study].build()}
         assert {(study, name) for name in names} <= covered
 
 
@@ -270,6 +290,35 @@ def test_td3_variant_resumes_bitwise(tmp_path: Path) -> None:
     for part in ("algorithm", "replay_buffer", "stream", "eval_env_rng", "rng", "evaluations"):
         assert_same_state(a[part], b[part], part)
     assert logged_metrics(straight.run_dir) == logged_metrics(tmp_path / "split")
+
+
+def _as_saved_before_variants_were_configs(config: dict) -> dict:
+    """A config dict as versions with ``algorithm=variant`` saved it (non-T: d = 0)."""
+    old = json.loads(json.dumps(config))
+    old["variant"] = variant_name(config_from_dict(config))
+    old["algorithm"] = "variant"
+    if old["loss"]["top_quantiles_to_drop_per_net"] is None:
+        old["loss"]["top_quantiles_to_drop_per_net"] = 0
+    return old
+
+
+def test_run_directory_of_an_old_version_resumes(tmp_path: Path) -> None:
+    """A QTD3 run saved as ``algorithm=variant, variant=QTD3`` resumes as ``algorithm=td3``."""
+    (qtd3,) = [c for c in RECIPES["appendix_e"].build()
+               if c.label == "QTD3" and c.env.id == "Hopper-v5"]  # fmt: skip
+    config = apply_overrides(qtd3, [*TD3_RESUME, "total_steps=100", f"logging.root={tmp_path}"])
+    run_dir = train(config, tmp_path / "run").run_dir
+    checkpoint = run_dir / CHECKPOINT_FILE
+    state = load_checkpoint(checkpoint)
+    state["config"] = _as_saved_before_variants_were_configs(state["config"])
+    torch.save(state, checkpoint)
+    write_checksums(checkpoint, [file_digest(checkpoint)])
+    saved = json.loads((run_dir / CONFIG_FILE).read_text())
+    (run_dir / CONFIG_FILE).write_text(json.dumps(_as_saved_before_variants_were_configs(saved)))
+    assert resume(run_dir, ["total_steps=150"]).step == 150
+    resumed = config_from_dict(json.loads((run_dir / CONFIG_FILE).read_text()))
+    assert resumed == apply_overrides(config, ["total_steps=150"])
+    assert (resumed.algorithm, variant_name(resumed)) == ("td3", "QTD3")
 
 
 def fake_run(root: Path, config: TrainConfig, seed: int, returns: list[float]) -> None:
@@ -348,12 +397,21 @@ def test_train_seeds_option_repeats_the_study_per_seed(capsys) -> None:
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["train", "quick", "algorithm=variant", "variant=QPTD3"], "variant must be one of TD3,"),
+        (["train", "quick", "variant=QPTD3"], "unknown variant 'QPTD3'; did you mean 'QTPTD3'?"),
+        (["train", "quick", "varient=QTD3"], "did you mean 'variant'?"),
+        (["train", "quick", "algorithm=variant"], "algorithm must be one of tqc, sac, td3"),
+        (["train", "quick", "algorithm=sca"], "did you mean 'sac'?"),
         (["train", "appendix_f2", "loss.k=1.5"], "loss.k must be in [0, 1], got 1.5"),
         (["train", "appendix_e", "loss.pooled=true"], "loss.pooled=true (P) needs truncation (T)"),
-        (["train", "quick", "loss.k=0.5"], "loss.k applies only to algorithm=variant"),
-        (["train", "appendix_e", "networks.n_quantiles=25"], "networks.n_quantiles must be 1"),
-        (["train", "appendix_e", "networks.actor_cells=8"], "networks.actor_cells must be 256,256"),
+        (["train", "quick", "loss.k=0.5"], "loss.k applies only to algorithm=sac"),
+        (["train", "quick", "algorithm=sac"], "algorithm=sac does not truncate"),
+        (
+            ["train", "quick", "variant=TD3", "loss.top_quantiles_to_drop_per_net=0"],
+            "needs quantile critics (networks.n_quantiles > 1) for algorithm=td3",
+        ),
+        (["train", "quick", "variant=QTD3", "networks.n_critics=1"], "n_critics must be >= 2"),
+        (["train", "hopper", "loss.top_quantiles_to_drop_per_net=none"], "does not apply to algo"),
+        (["train", "appendix_e", "networks.critic_hidden_dtype=bfloat16"], "only to algorithm=tqc"),
         (["train", "appendix_f3", "seed=1", "--seeds", "0-1"], "either with --seeds or as a seed="),
         (["train", "--resume", ".", "--seeds", "0-1"], "cannot be used with --resume"),
         (["plot-study", "appendix_z", "."], "unknown recipe 'appendix_z'"),

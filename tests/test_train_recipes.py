@@ -1,5 +1,5 @@
 """Every single-run recipe smoke-runs through the CLI (the studies: tests/test_studies.py);
-recipe files match the registry; plot and eval."""
+recipe files run like the CLI; plot and eval."""
 
 from __future__ import annotations
 
@@ -14,13 +14,11 @@ import pytest
 
 from tqc_rl.cli import main
 from tqc_rl.train.checkpoint import load_checkpoint
-from tqc_rl.train.config import apply_overrides
 from tqc_rl.train.loop import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
 from tqc_rl.train.recipes import RECIPES
-from tqc_rl.train.studies import STUDIES
 
 RECIPES_DIR = Path(__file__).resolve().parents[1] / "recipes"
-SINGLE_RUN_RECIPES = [name for name in RECIPES if name not in STUDIES]
+SINGLE_RUN_RECIPES = [name for name, recipe in RECIPES.items() if len(recipe.build()) == 1]
 SMOKE = [
     "total_steps=100",
     "networks.actor_cells=8",
@@ -68,18 +66,11 @@ def test_recipe_smoke_run(name: str, smoke_runs: dict[str, Path]) -> None:
         assert lines and all(len(line.split(",")) == 2 for line in lines)
 
 
-def docstring_values(path: Path) -> dict[str, str]:
-    return dict(re.findall(r"^    ([\w.]+) += (\S+)$", path.read_text(), flags=re.M))
-
-
-@pytest.mark.parametrize("name", list(RECIPES))
-def test_recipe_file_shows_the_registry_values(name: str) -> None:
-    """The values a recipe file lists hold for each of its runs (a study's shared values)."""
-    values = docstring_values(RECIPES_DIR / f"{name}.py")
-    assert len(values) >= 15
-    for config in RECIPES[name].build():
-        shown = apply_overrides(config, [f"{key}={value}" for key, value in values.items()])
-        assert shown == config
+def test_recipes_are_the_modules_of_the_recipes_folder() -> None:
+    files = {path.stem for path in RECIPES_DIR.glob("*.py") if not path.stem.startswith("_")}
+    assert set(RECIPES) == files
+    assert list(RECIPES)[:6] == ["hopper", "halfcheetah", "walker2d", "ant", "humanoid", "quick"]
+    assert list(RECIPES)[6:] == sorted(files - set(list(RECIPES)[:6]))
 
 
 def test_paper_recipes_use_table_5_and_6() -> None:

@@ -10,7 +10,8 @@ import torch
 
 from tqc_rl.cli import main
 from tqc_rl.train import Algorithm, TrainingDivergedError, resume, train
-from tqc_rl.train.algorithms import ALGORITHMS, build_tqc, register_algorithm
+from tqc_rl.train import loop as train_loop
+from tqc_rl.train.algorithms import build_algorithm
 from tqc_rl.train.checkpoint import (
     CHECKPOINT_FORMAT,
     CheckpointError,
@@ -186,23 +187,23 @@ class _PoisonedUpdater:
 
 
 @pytest.fixture
-def nan_algorithm():
-    @register_algorithm("tqc_nan_after_100_updates")
+def nan_algorithm(monkeypatch) -> None:
+    """The loop's algorithms get an updater whose loss turns NaN at update 100."""
+
     def build(config, specs) -> Algorithm:
-        policy, updater = build_tqc(config, specs)
+        policy, updater = build_algorithm(config, specs)
         return Algorithm(policy, _PoisonedUpdater(updater, at=100))
 
-    yield "tqc_nan_after_100_updates"
-    del ALGORITHMS["tqc_nan_after_100_updates"]
+    monkeypatch.setattr(train_loop, "build_algorithm", build)
 
 
-def test_nan_loss_stops_naming_step_and_metric(nan_algorithm: str, tmp_path: Path, capsys) -> None:
+def test_nan_loss_stops_naming_step_and_metric(nan_algorithm, tmp_path: Path, capsys) -> None:
     # updates start at step 32 (batch size), so update 100 is env step 131
-    config = tiny_config(tmp_path, f"algorithm={nan_algorithm}")
+    config = tiny_config(tmp_path)
     with pytest.raises(TrainingDivergedError, match=r"non-finite loss_qvalue .* env step 131"):
         train(config, run_dir=tmp_path / "run")
     assert load_checkpoint(tmp_path / "run" / CHECKPOINT_FILE)["step"] == 100
-    argv = ["train", "quick", *TINY, f"algorithm={nan_algorithm}", f"logging.root={tmp_path}"]
+    argv = ["train", "quick", *TINY, f"logging.root={tmp_path}"]
     assert main(argv) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "last good checkpoint" in err[0] and "(env step 100)" in err[0]

@@ -22,13 +22,13 @@ from tqc_rl.objectives import (
     TD3Updater,
     min_max_combination,
 )
+from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
+from tqc_rl.train.config import TrainConfig, apply_overrides, validate_config
 from tqc_rl.update import Updater
 from tqc_rl.variants import (
     BIG_CRITIC_CELLS,
     SMALL_CRITIC_CELLS,
     VARIANT_NAMES,
-    build_variant,
-    make_collection_policy,
     make_deterministic_actor,
     make_exploration_policy,
     make_torchrl_critics,
@@ -478,15 +478,11 @@ def test_bad_input_raises_value_error_naming_the_argument() -> None:
         ("action_spec", lambda: QuantileTD3Loss(
             TensorDictModule(ConstantAction(0.0, ACT), ["observation"], ["action"]), quantile5)),
         ("policy_delay", lambda: TD3Updater(QuantileTD3Loss(det_actor, quantile5), policy_delay=0)),
-        ("name", lambda: build_variant("QPTD3", OBS, SPEC)),
-        ("k does not apply", lambda: build_variant("TD3", OBS, SPEC, k=0.5)),
-        ("n_quantiles does not apply", lambda: build_variant("SAC", OBS, SPEC, n_quantiles=5)),
-        ("top_quantiles_to_drop_per_net does not apply",
-         lambda: build_variant("QTD3", OBS, SPEC, top_quantiles_to_drop_per_net=2)),
-        ("policy_delay does not apply", lambda: build_variant("SAC", OBS, SPEC, policy_delay=2)),
-        ("k must be in", lambda: build_variant("QSAC", OBS, SPEC, k=2.0)),
-        ("drop_per_net", lambda: build_variant("TQC", OBS, SPEC, n_quantiles=3,
-                                               top_quantiles_to_drop_per_net=3)),
+        ("unknown variant 'QPTD3'; did you mean 'QTPTD3'", lambda: build_named("QPTD3")),
+        ("loss.k applies only to algorithm=sac", lambda: build_named("TD3", "loss.k=0.5")),
+        ("loss.k must be in", lambda: build_named("QSAC", "loss.k=2.0")),
+        ("must be < networks.n_quantiles", lambda: build_named(
+            "TQC", "networks.n_quantiles=3", "loss.top_quantiles_to_drop_per_net=3")),
         ("sigma", lambda: make_exploration_policy(det_actor, SPEC, sigma=-0.1)),
     ]  # fmt: skip
     for match, build in cases:
@@ -497,34 +493,40 @@ def test_bad_input_raises_value_error_naming_the_argument() -> None:
 # --- named variants -----------------------------------------------------------------------
 
 
+def build_named(name: str, *overrides: str):
+    """``(loss, updater, policy)`` of the config ``variant=name`` with ``overrides``."""
+    config = apply_overrides(TrainConfig(), [f"variant={name}", *overrides])
+    validate_config(config)
+    algorithm = build_algorithm(config, EnvSpecs(OBS, SPEC))
+    return algorithm.updater.loss, algorithm.updater, algorithm.policy
+
+
 def test_variant_switches_and_sizes() -> None:
     assert parse_variant("QBTPTD3").__dict__ == {
         "name": "QBTPTD3", "family": "td3", "quantile": True, "big": True, "truncate": True,
         "pooled": True,
     }  # fmt: skip
     assert parse_variant("TD3").critic_cells == SMALL_CRITIC_CELLS
-    loss, updater = build_variant("TQC-small", OBS, SPEC, n_critics=2)
+    loss, updater, _ = build_named("TQC-small", "networks.n_critics=2")
     ensemble = loss.qvalue_network.module
     assert (ensemble.n_critics, ensemble.n_quantiles, ensemble.num_cells) == (
         2, 25, SMALL_CRITIC_CELLS
     )  # fmt: skip
-    loss, updater = build_variant("QBTD3", OBS, SPEC)
+    loss, updater, _ = build_named("QBTD3")
     ensemble = loss.qvalue_network.module
     assert (ensemble.n_critics, ensemble.num_cells, loss.top_quantiles_to_drop_per_net) == (
         5, BIG_CRITIC_CELLS, None
     )  # fmt: skip
     assert isinstance(updater, TD3Updater) and updater.policy_delay == 2
-    loss, _ = build_variant("BSAC", OBS, SPEC, n_critics=4)
+    loss, _, _ = build_named("BSAC", "networks.n_critics=4")
     assert (loss.qvalue_network.module.n_critics, loss.k) == (4, 1.0)
 
 
 @pytest.mark.parametrize("name", VARIANT_NAMES)
 def test_every_named_variant_trains(name: str) -> None:
     torch.manual_seed(0)
-    loss, updater = build_variant(
-        name, OBS, SPEC, n_quantiles=5 if parse_variant(name).quantile else None
-    )
-    policy = make_collection_policy(loss, SPEC)
+    atoms = ["networks.n_quantiles=5"] if parse_variant(name).quantile else []
+    loss, updater, policy = build_named(name, *atoms)
     trained = {id(p) for p in loss.actor_network_params.values(True, True) if p.requires_grad}
     assert trained <= {id(p) for p in policy.parameters()}
     critic_before = _flat(loss.qvalue_network_params)

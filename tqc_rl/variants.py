@@ -1,29 +1,32 @@
 """Named variants of Appendices E and F (TD3 with Q/B/T/P, SAC with N critics, k-SAC, kQ-SAC,
 TQC with small and big critics), the networks they need, and the TorchRL critic adapter.
 
-``build_variant(name, observation_dim, action_spec)`` returns ``(loss, updater)`` for any name
-of :data:`VARIANT_NAMES`, ``make_collection_policy(loss, action_spec)`` the policy that collects
-for it, and ``parse_variant(name)`` its switch set. See ``docs/variants.md`` for the table.
+A variant is a set of config values: ``apply_variant(config, name)`` sets them (for any name
+of :data:`VARIANTS`), ``variant_name(config)`` reads the name back, and
+:func:`tqc_rl.train.algorithms.build_algorithm` builds every variant from its config.
+``make_collection_policy(loss, action_spec)`` is the policy that collects for a loss. See
+``docs/variants.md`` for the table.
 """
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import Tensor, nn
-from torchrl.data import Bounded, TensorSpec
+from torchrl.data import TensorSpec
 from torchrl.modules import MLP, AdditiveGaussianModule, SafeSequential, TanhModule
 from torchrl.objectives import LossModule
 
-from tqc_rl.modules import QuantileCriticEnsemble, _check_action_spec, make_actor, make_critic
-from tqc_rl.objectives.sac import EnsembleSACLoss
-from tqc_rl.objectives.td3 import QuantileTD3Loss, TD3Updater
-from tqc_rl.objectives.tqc import TQCLoss
-from tqc_rl.update import Updater
+from tqc_rl.modules import QuantileCriticEnsemble, _check_action_spec
+from tqc_rl.objectives.td3 import QuantileTD3Loss
+
+if TYPE_CHECKING:  # tqc_rl.train imports this module
+    from tqc_rl.train.config import TrainConfig
 
 SMALL_CRITIC_CELLS = (256, 256)
 BIG_CRITIC_CELLS = (512, 512, 512)
@@ -170,7 +173,8 @@ class Variant:
 
     Attributes:
         name: canonical name, e.g. ``"QBTPTD3"``.
-        family: ``"td3"`` (:class:`~tqc_rl.objectives.QuantileTD3Loss`), ``"sac"``
+        family: the config's ``algorithm``: ``"td3"``
+            (:class:`~tqc_rl.objectives.QuantileTD3Loss`), ``"sac"``
             (:class:`~tqc_rl.objectives.EnsembleSACLoss`) or ``"tqc"`` (:class:`~tqc_rl.TQCLoss`).
         quantile: Q, quantile critics with ``M`` atoms (else ``M = 1``).
         big: B, critics 3x512 (else 2x256).
@@ -214,132 +218,64 @@ _OTHER_VARIANTS = {
     "TQC": Variant("TQC", "tqc", quantile=True, big=True, truncate=True, pooled=True),
     "TQC-small": Variant("TQC-small", "tqc", quantile=True, big=False, truncate=True, pooled=True),
 }
-_VARIANTS = {**_TD3_VARIANTS, **_OTHER_VARIANTS}
-VARIANT_NAMES: tuple[str, ...] = tuple(_VARIANTS)
-"""Every name :func:`build_variant` accepts."""
+VARIANTS: dict[str, Variant] = {**_TD3_VARIANTS, **_OTHER_VARIANTS}
+"""The named variants of Appendices E and F; each is a set of config values."""
+VARIANT_NAMES: tuple[str, ...] = tuple(VARIANTS)
+DEFAULT_ATOMS = 25  # M of a Q variant when the config has scalar critics (Table 5)
+DEFAULT_DROP = 2  # d of a T variant when the config has no truncation
 
 
 def parse_variant(name: str) -> Variant:
-    """The switch set of a named variant (see :data:`VARIANT_NAMES`)."""
+    """The switch set of a named variant; ``ValueError`` naming the closest name otherwise."""
     try:
-        return _VARIANTS[name]
+        return VARIANTS[name]
     except KeyError:
-        raise ValueError(f"name must be one of {list(VARIANT_NAMES)}, got {name!r}") from None
+        close = difflib.get_close_matches(name, VARIANT_NAMES, n=1, cutoff=0.5)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ValueError(
+            f"unknown variant {name!r}{hint} (variants: {', '.join(VARIANT_NAMES)})"
+        ) from None
 
 
-def _default_n_critics(variant: Variant) -> int:
-    """TD3 and SAC keep their 2 critics; quantile TD3 (Figure 13) and TQC use 5."""
-    if variant.family == "sac" or (variant.family == "td3" and not variant.quantile):
-        return 2
-    return 5
+def apply_variant(config: TrainConfig, name: str) -> TrainConfig:
+    """``config`` (changed in place and returned) set to the named variant's switches.
 
-
-def _reject(variant: Variant, **unused: object) -> None:
-    for argument, value in unused.items():
-        if value is not None:
-            raise ValueError(f"{argument} does not apply to variant {variant.name!r}")
-
-
-def build_variant(
-    name: str,
-    observation_dim: int,
-    action_spec: Bounded,
-    *,
-    n_critics: int | None = None,
-    n_quantiles: int | None = None,
-    top_quantiles_to_drop_per_net: int | None = None,
-    k: float | None = None,
-    critic_cells: Sequence[int] | None = None,
-    gamma: float = 0.99,
-    actor_lr: float = 3e-4,
-    critic_lr: float = 3e-4,
-    alpha_lr: float = 3e-4,
-    tau: float = 0.005,
-    policy_delay: int | None = None,
-    compile: bool = False,
-    device: torch.device | str | None = None,
-) -> tuple[LossModule, Updater]:
-    """Build the loss (value estimator set) and updater of a named variant.
-
-    Args:
-        name: one of :data:`VARIANT_NAMES` (table in ``docs/variants.md``).
-        observation_dim: observation features.
-        action_spec: bounded one-dimensional action spec.
-
-    Keyword Args:
-        n_critics: ``N``; default 2 for TD3, BTD3 and the SAC family, 5 otherwise.
-        n_quantiles: ``M`` of quantile variants (default 25); not for scalar critics.
-        top_quantiles_to_drop_per_net: ``d`` of T variants and TQC (default 2); Appendix E
-            uses ``d`` in ``{0, 2}``.
-        k: min/max interpolation of the SAC family (default 1, the min).
-        critic_cells: hidden widths of each critic; default the variant's, 3x512 with B,
-            else 2x256 (smaller ones make smoke runs fast).
-        gamma: discount.
-        actor_lr, critic_lr, alpha_lr, tau: updater settings (``alpha_lr`` is unused by
-            the TD3 family, which has no temperature).
-        policy_delay: critic steps per actor/target step of the TD3 family (default 2).
-        compile: the updater's ``torch.compile`` fast path (the first updates compile).
-        device: where the networks live.
-
-    Returns:
-        ``(loss, updater)``: a :class:`~tqc_rl.update.Updater` (a
-        :class:`~tqc_rl.objectives.TD3Updater` for the TD3 family) whose ``step(batch)``
-        performs one update.
+    ``algorithm`` is the variant's family; the critics are 3x512 with B, else 2x256;
+    ``networks.n_quantiles`` is 1 without Q (with Q the config's ``M``, or 25 where it was 1);
+    ``loss.top_quantiles_to_drop_per_net`` is ``None`` (no truncation) without T (with T the
+    config's ``d``, or 2 where it was ``None``); ``loss.pooled`` is P; ``loss.k`` is kept for
+    the SAC family and ``None`` otherwise. Every other value (``N``, the actor, the optimiser)
+    stays the config's.
     """
     variant = parse_variant(name)
-    spec = _check_action_spec(action_spec)
-    if variant.quantile:
-        n_quantiles = 25 if n_quantiles is None else n_quantiles
-    else:
-        _reject(variant, n_quantiles=n_quantiles)
-        n_quantiles = 1
-    if variant.truncate:
-        drop = 2 if top_quantiles_to_drop_per_net is None else top_quantiles_to_drop_per_net
-    else:
-        _reject(variant, top_quantiles_to_drop_per_net=top_quantiles_to_drop_per_net)
-        drop = None
+    nets, loss = config.networks, config.loss
+    config.algorithm = variant.family
+    nets.critic_cells = variant.critic_cells
+    if not variant.quantile:
+        nets.n_quantiles = 1
+    elif nets.n_quantiles == 1:
+        nets.n_quantiles = DEFAULT_ATOMS
+    if not variant.truncate:
+        loss.top_quantiles_to_drop_per_net = None
+    elif loss.top_quantiles_to_drop_per_net is None:
+        loss.top_quantiles_to_drop_per_net = DEFAULT_DROP
+    loss.pooled = variant.pooled
     if variant.family != "sac":
-        _reject(variant, k=k)
-    if variant.family != "td3":
-        _reject(variant, policy_delay=policy_delay)
-    critic = make_critic(
-        observation_dim,
-        spec.shape[-1],
-        n_critics=_default_n_critics(variant) if n_critics is None else n_critics,
-        n_quantiles=n_quantiles,
-        num_cells=variant.critic_cells if critic_cells is None else critic_cells,
-        device=device,
-    )
-    if variant.family == "td3":
-        loss = QuantileTD3Loss(
-            make_deterministic_actor(observation_dim, spec, device=device),
-            critic,
-            quantile=variant.quantile,
-            top_quantiles_to_drop_per_net=drop,
-            pooled=variant.pooled,
-        )
-        loss.make_value_estimator(gamma=gamma)
-        updater = TD3Updater(
-            loss,
-            policy_delay=2 if policy_delay is None else policy_delay,
-            actor_lr=actor_lr,
-            critic_lr=critic_lr,
-            tau=tau,
-            compile=compile,
-        )
-        return loss, updater
-    actor = make_actor(observation_dim, spec, device=device)
-    if variant.family == "sac":
-        loss = EnsembleSACLoss(actor, critic, k=1.0 if k is None else k, quantile=variant.quantile)
-    else:
-        loss = TQCLoss(actor, critic, top_quantiles_to_drop_per_net=drop)
-    loss.make_value_estimator(gamma=gamma)
-    updater = Updater(
-        loss,
-        actor_lr=actor_lr,
-        critic_lr=critic_lr,
-        alpha_lr=alpha_lr,
-        tau=tau,
-        compile=compile,
-    )
-    return loss, updater
+        loss.k = None
+    return config
+
+
+def variant_name(config: TrainConfig) -> str:
+    """The name of the variant whose switches ``config`` has (inverse of :func:`apply_variant`).
+
+    Q is ``networks.n_quantiles > 1`` (always on for TQC), B is ``critic_cells == 3x512``,
+    T is a ``loss.top_quantiles_to_drop_per_net`` that is not ``None``, P is ``loss.pooled``.
+    """
+    big = tuple(config.networks.critic_cells) == BIG_CRITIC_CELLS
+    if config.algorithm == "tqc":
+        return "TQC" if big else "TQC-small"
+    quantile = config.networks.n_quantiles > 1
+    if config.algorithm == "sac":
+        return "Q" * quantile + "B" * big + "SAC"
+    truncate = config.loss.top_quantiles_to_drop_per_net is not None
+    return _td3_name(quantile, big, truncate, truncate and config.loss.pooled)

@@ -1,13 +1,23 @@
 """Training: config, recipes, the loop, evaluation, checkpoints and the CLI commands."""
 
-from tqc_rl.train.algorithms import ALGORITHMS, Algorithm, EnvSpecs, register_algorithm
+from tqc_rl.train.algorithms import Algorithm, EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import CheckpointError
 from tqc_rl.train.config import TrainConfig, apply_overrides, validate_config
 from tqc_rl.train.loop import Trainer, TrainingDivergedError, TrainResult, resume, train
-from tqc_rl.train.recipes import RECIPES, Recipe, get_recipe, register_recipe
+
+_RECIPE_NAMES = ("RECIPES", "Recipe", "get_recipe")
+
+
+def __getattr__(name: str):
+    """The recipe registry, imported on first use: recipes import this package's config."""
+    if name in _RECIPE_NAMES:
+        from tqc_rl.train import recipes
+
+        return getattr(recipes, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
-    "ALGORITHMS",
     "RECIPES",
     "Algorithm",
     "CheckpointError",
@@ -18,9 +28,8 @@ __all__ = [
     "Trainer",
     "TrainingDivergedError",
     "apply_overrides",
+    "build_algorithm",
     "get_recipe",
-    "register_algorithm",
-    "register_recipe",
     "resume",
     "train",
     "validate_config",

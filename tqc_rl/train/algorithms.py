@@ -1,13 +1,12 @@
-"""Algorithm registry: how the training loop builds the policy, loss and updater.
+"""How the training loop builds the policy, loss and updater of a config: one function.
 
-An algorithm is a function ``builder(config, specs) -> Algorithm``. Register a new one
-with :func:`register_algorithm` and select it with the config's ``algorithm`` field; the
-loop itself does not change.
+:func:`build_algorithm` builds every algorithm of :data:`~tqc_rl.train.config.ALGORITHMS`
+(TQC, the SAC family, the TD3 family) and so every named variant of Appendices E and F,
+which are configs (:func:`tqc_rl.variants.apply_variant`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -16,10 +15,12 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import TensorSpec
 
 from tqc_rl.modules import make_actor, make_critic
-from tqc_rl.objectives import TQCLoss
-from tqc_rl.train.config import CRITIC_HIDDEN_DTYPES, TrainConfig
+from tqc_rl.objectives import EnsembleSACLoss, QuantileTD3Loss, TD3Updater, TQCLoss
+from tqc_rl.train.config import ALGORITHMS, CRITIC_HIDDEN_DTYPES, TrainConfig
 from tqc_rl.update import Updater
-from tqc_rl.variants import build_variant, make_collection_policy, parse_variant
+from tqc_rl.variants import make_collection_policy, make_deterministic_actor
+
+TD3_POLICY_DELAY = 2  # critic steps per actor and target step (Fujimoto et al.)
 
 
 @dataclass(frozen=True)
@@ -44,37 +45,27 @@ class Algorithm(NamedTuple):
     updater: Updater
 
 
-AlgorithmBuilder = Callable[[TrainConfig, EnvSpecs], Algorithm]
-ALGORITHMS: dict[str, AlgorithmBuilder] = {}
-
-
-def register_algorithm(name: str) -> Callable[[AlgorithmBuilder], AlgorithmBuilder]:
-    """Decorator adding ``builder`` to :data:`ALGORITHMS` under ``name``."""
-
-    def decorator(builder: AlgorithmBuilder) -> AlgorithmBuilder:
-        if name in ALGORITHMS:
-            raise ValueError(f"algorithm {name!r} is already registered")
-        ALGORITHMS[name] = builder
-        return builder
-
-    return decorator
-
-
 def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
-    """Build ``config.algorithm`` from the registry; ``ValueError`` if it is unknown."""
+    """The actor, ``N`` critics, loss and updater of ``config.algorithm``.
+
+    * ``tqc``: TanhNormal actor, quantile critics, :class:`~tqc_rl.TQCLoss`.
+    * ``sac``: TanhNormal actor, :class:`~tqc_rl.objectives.EnsembleSACLoss` with ``k``
+      (``None``: 1, the min); quantile critics and loss when ``networks.n_quantiles > 1``.
+    * ``td3``: deterministic actor, :class:`~tqc_rl.objectives.QuantileTD3Loss` (quantile
+      when ``M > 1``, truncated when ``d`` is not ``None``, pooled with ``loss.pooled``) and
+      the delayed :class:`~tqc_rl.objectives.TD3Updater`; the policy adds Gaussian noise.
+
+    Every size and constant comes from the config (``validate_config`` checks that they fit
+    together); the others are Adam and SoftUpdate with ``optim.*``.
+    """
     if config.algorithm not in ALGORITHMS:
         raise ValueError(
-            f"algorithm must be one of {', '.join(sorted(ALGORITHMS))}, got {config.algorithm!r}"
+            f"algorithm must be one of {', '.join(ALGORITHMS)}, got {config.algorithm!r}"
         )
-    return ALGORITHMS[config.algorithm](config, specs)
-
-
-@register_algorithm("tqc")
-def build_tqc(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
-    """TQC: TanhNormal actor, ``N`` quantile critics, :class:`TQCLoss`, Adam + SoftUpdate."""
     device = torch.device(config.device)
-    nets = config.networks
-    actor = make_actor(
+    nets, loss_config, optim = config.networks, config.loss, config.optim
+    make = make_deterministic_actor if config.algorithm == "td3" else make_actor
+    actor = make(
         specs.observation_dim, specs.action_spec, num_cells=nets.actor_cells, device=device
     )
     critic = make_critic(
@@ -86,58 +77,37 @@ def build_tqc(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
         hidden_dtype=CRITIC_HIDDEN_DTYPES[nets.critic_hidden_dtype],
         device=device,
     )
-    loss_config = config.loss
+    drop, quantile = loss_config.top_quantiles_to_drop_per_net, nets.n_quantiles > 1
     target_entropy = "auto" if loss_config.target_entropy is None else loss_config.target_entropy
-    loss = TQCLoss(
-        actor,
-        critic,
-        top_quantiles_to_drop_per_net=loss_config.top_quantiles_to_drop_per_net,
-        kappa=loss_config.kappa,
-        pooled=loss_config.pooled,
-        alpha_init=loss_config.alpha_init,
-        target_entropy=target_entropy,
-    )
+    temperature = {"alpha_init": loss_config.alpha_init, "target_entropy": target_entropy}
+    if config.algorithm == "td3":
+        loss = QuantileTD3Loss(
+            actor,
+            critic,
+            quantile=quantile,
+            top_quantiles_to_drop_per_net=drop,
+            pooled=loss_config.pooled,
+            kappa=loss_config.kappa,
+        )
+    elif config.algorithm == "sac":
+        k = 1.0 if loss_config.k is None else loss_config.k
+        loss = EnsembleSACLoss(
+            actor, critic, k=k, quantile=quantile, kappa=loss_config.kappa, **temperature
+        )
+    else:
+        loss = TQCLoss(
+            actor,
+            critic,
+            top_quantiles_to_drop_per_net=drop,
+            kappa=loss_config.kappa,
+            pooled=loss_config.pooled,
+            **temperature,
+        )
     loss.make_value_estimator(gamma=loss_config.gamma)
-    optim = config.optim
-    updater = Updater(
-        loss,
-        actor_lr=optim.actor_lr,
-        critic_lr=optim.critic_lr,
-        alpha_lr=optim.alpha_lr,
-        tau=optim.tau,
-        compile=optim.compile,
-    )
-    return Algorithm(policy=actor, updater=updater)
-
-
-@register_algorithm("variant")
-def build_named_variant(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
-    """A named variant of Appendices E and F (``config.variant``) from :func:`build_variant`.
-
-    ``N``, ``M`` (Q variants), ``d`` (T variants), ``k`` (SAC family), the critic widths,
-    ``gamma`` and the optimiser settings come from the config; :func:`validate_config`
-    checks that its other keys match what the variant fixes. The policy is
-    :func:`make_collection_policy`'s: TD3's actor with Gaussian noise, else the actor.
-    """
-    variant = parse_variant(config.variant)
-    nets, optim = config.networks, config.optim
-    loss, updater = build_variant(
-        variant.name,
-        specs.observation_dim,
-        specs.action_spec,
-        n_critics=nets.n_critics,
-        n_quantiles=nets.n_quantiles if variant.quantile else None,
-        top_quantiles_to_drop_per_net=(
-            config.loss.top_quantiles_to_drop_per_net if variant.truncate else None
-        ),
-        k=config.loss.k,
-        critic_cells=nets.critic_cells,
-        gamma=config.loss.gamma,
-        actor_lr=optim.actor_lr,
-        critic_lr=optim.critic_lr,
-        alpha_lr=optim.alpha_lr,
-        tau=optim.tau,
-        compile=optim.compile,
-        device=torch.device(config.device),
-    )
+    rates = {"actor_lr": optim.actor_lr, "critic_lr": optim.critic_lr, "tau": optim.tau,
+             "compile": optim.compile}  # fmt: skip
+    if config.algorithm == "td3":
+        updater = TD3Updater(loss, policy_delay=TD3_POLICY_DELAY, **rates)
+    else:
+        updater = Updater(loss, alpha_lr=optim.alpha_lr, **rates)
     return Algorithm(policy=make_collection_policy(loss, specs.action_spec), updater=updater)

@@ -12,8 +12,9 @@ from typing import Any
 
 import torch
 
-from tqc_rl.variants import ACTOR_CELLS, VARIANT_NAMES, parse_variant
+from tqc_rl.variants import apply_variant, parse_variant
 
+ALGORITHMS = ("tqc", "sac", "td3")
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb")
 NON_FINITE_POLICIES = ("stop", "reset")
 
@@ -42,19 +43,26 @@ class NetworkConfig:
     # "bfloat16": the critic's hidden matmuls in bf16 (opt-in, algorithm=tqc); its speed and
     # its effect on learning are in docs/training.md
     critic_hidden_dtype: str = "float32"
+    # SAC and TD3: M > 1 makes the critics quantile critics with the quantile Huber loss (Q);
+    # M = 1 scalar critics with the squared error. TQC's critics are always quantile critics.
 
 
 @dataclass
 class LossConfig:
-    """Loss hyperparameters (Table 5: gamma 0.99, kappa 1; Table 6: d per environment)."""
+    """Loss hyperparameters (Table 5: gamma 0.99, kappa 1; Table 6: d per environment).
 
-    top_quantiles_to_drop_per_net: int = 2
+    ``top_quantiles_to_drop_per_net`` is ``d`` (T, truncation); ``None`` takes the min over
+    critics instead (SAC always, TD3 without T). ``pooled`` (P) truncates the pooled mixture
+    rather than each critic alone; it needs truncation.
+    """
+
+    top_quantiles_to_drop_per_net: int | None = 2
     kappa: float = 1.0
     gamma: float = 0.99
     pooled: bool = True
-    alpha_init: float = 1.0
+    alpha_init: float = 1.0  # TQC and SAC: the temperature's initial value
     target_entropy: float | None = None  # None: -dim(A)
-    k: float | None = None  # SAC-family variants: k min + (1 - k) max; None: 1 (the min)
+    k: float | None = None  # algorithm=sac: k min + (1 - k) max over critics; None: 1 (the min)
 
 
 @dataclass
@@ -112,15 +120,15 @@ class TrainConfig:
     ``random_steps`` uniformly random actions come first (default 0, as in the official
     PyTorch code); gradient updates start once ``max(random_steps, replay.batch_size)``
     transitions have been collected, then one env step and one update alternate.
-    ``algorithm="variant"`` trains the named variant ``variant`` (one of
-    :data:`tqc_rl.variants.VARIANT_NAMES`); ``label`` is a study's name for the run (plot
-    legends, tables).
+    ``algorithm`` is the family (one of :data:`ALGORITHMS`: TQC, SAC with ``N`` critics,
+    TD3); a named variant of Appendices E and F is a set of values of this config
+    (:func:`tqc_rl.variants.apply_variant`, the override ``variant=NAME``). ``label`` is a
+    study's name for the run (plot legends, tables).
     """
 
     recipe: str = "custom"
     label: str = ""
     algorithm: str = "tqc"
-    variant: str | None = None
     seed: int = 0
     device: str = "cpu"
     num_threads: int = 0  # torch intra-op CPU threads; 0 keeps torch's default
@@ -208,8 +216,9 @@ def parse_value(key: str, annotation: Any, text: str) -> Any:
 def apply_overrides(config: TrainConfig, overrides: Sequence[str]) -> TrainConfig:
     """Return a copy of ``config`` with dotted ``key=value`` overrides applied.
 
-    Raises ``ValueError`` for a malformed item, an unknown key (naming the closest keys)
-    or a value of the wrong type.
+    ``variant=NAME`` sets the values of a named variant (:func:`tqc_rl.variants.apply_variant`)
+    where it stands, so that later items override them. Raises ``ValueError`` for a malformed
+    item, an unknown key or variant (naming the closest) or a value of the wrong type.
     """
     config = copy_config(config)
     leaves = {key: (owner, annotation) for key, owner, annotation in _fields(config)}
@@ -217,8 +226,11 @@ def apply_overrides(config: TrainConfig, overrides: Sequence[str]) -> TrainConfi
         key, sep, text = item.partition("=")
         if not sep or not key:
             raise ValueError(f"overrides must look like key=value, got {item!r}")
+        if key == VARIANT_KEY:
+            apply_variant(config, text)
+            continue
         if key not in leaves:
-            close = difflib.get_close_matches(key, list(leaves), n=1, cutoff=0.5)
+            close = difflib.get_close_matches(key, [*leaves, VARIANT_KEY], n=1, cutoff=0.5)
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise ValueError(f"unknown config key {key!r}{hint}")
         owner, annotation = leaves[key]
@@ -231,8 +243,33 @@ def config_to_dict(config: TrainConfig) -> dict[str, Any]:
     return dataclasses.asdict(config)
 
 
+def upgrade_config_dict(data: Mapping[str, Any]) -> dict[str, Any]:
+    """A saved config of an older version in today's form (a copy; the input is kept).
+
+    Before variants were configs, ``algorithm="variant"`` with ``variant=NAME`` named one
+    (and configs of other algorithms saved ``variant=None``): the family becomes the
+    ``algorithm`` and, without T, ``d`` (saved as 0) becomes ``None``. The other values
+    already held what the variant used.
+    """
+    data = {name: dict(value) if isinstance(value, Mapping) else value
+            for name, value in data.items()}  # fmt: skip
+    if "variant" not in data:
+        return data
+    name = data.pop("variant")
+    if data.get("algorithm") == "variant":
+        variant = parse_variant(name)
+        data["algorithm"] = variant.family
+        if not variant.truncate:
+            data.setdefault("loss", {})["top_quantiles_to_drop_per_net"] = None
+    return data
+
+
 def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:
-    """Inverse of :func:`config_to_dict`; unknown or missing keys raise ``ValueError``."""
+    """Inverse of :func:`config_to_dict`; unknown or missing keys raise ``ValueError``.
+
+    Configs saved by older versions are converted first (:func:`upgrade_config_dict`).
+    """
+    data = upgrade_config_dict(data)
     config = TrainConfig()
     leaves = {key: (owner, annotation) for key, owner, annotation in _fields(config)}
 
@@ -259,13 +296,14 @@ def copy_config(config: TrainConfig) -> TrainConfig:
 
 
 CRITIC_HIDDEN_DTYPES = {"float32": None, "bfloat16": torch.bfloat16}
+VARIANT_KEY = "variant"  # the override that sets a named variant's values
 
 
 def validate_config(config: TrainConfig) -> None:
     """Check value ranges and cross-field constraints; raise ``ValueError`` naming the key.
 
     The environment id and action space are checked when the environment is built
-    (:func:`tqc_rl.train.env.make_env`); the algorithm name by the algorithm registry.
+    (:func:`tqc_rl.train.env.make_env`).
     """
     at_least = {
         "total_steps": (config.total_steps, 1),
@@ -273,7 +311,7 @@ def validate_config(config: TrainConfig) -> None:
         "num_threads": (config.num_threads, 0),
         "networks.n_critics": (config.networks.n_critics, 1),
         "networks.n_quantiles": (config.networks.n_quantiles, 1),
-        "loss.top_quantiles_to_drop_per_net": (config.loss.top_quantiles_to_drop_per_net, 0),
+        "loss.top_quantiles_to_drop_per_net": (config.loss.top_quantiles_to_drop_per_net or 0, 0),
         "replay.batch_size": (config.replay.batch_size, 1),
         "replay.capacity": (config.replay.capacity, config.replay.batch_size),
         "eval.interval": (config.eval.interval, 1),
@@ -295,7 +333,7 @@ def validate_config(config: TrainConfig) -> None:
             f"got {config.networks.critic_hidden_dtype!r}"
         )
     drop, atoms = config.loss.top_quantiles_to_drop_per_net, config.networks.n_quantiles
-    if drop >= atoms:
+    if drop is not None and drop >= atoms:
         raise ValueError(
             f"loss.top_quantiles_to_drop_per_net must be < networks.n_quantiles ({atoms}), "
             f"got {drop}"
@@ -333,62 +371,45 @@ def validate_config(config: TrainConfig) -> None:
         raise ValueError(f"device is {config.device!r} but CUDA is not available")
     if config.loss.k is not None and not 0.0 <= config.loss.k <= 1.0:
         raise ValueError(f"loss.k must be in [0, 1], got {config.loss.k}")
-    if config.algorithm == "variant":
-        _validate_variant(config)
-        if config.networks.critic_hidden_dtype != "float32":
-            raise ValueError("networks.critic_hidden_dtype applies only to algorithm=tqc")
-    else:
-        for key, value in (("variant", config.variant), ("loss.k", config.loss.k)):
-            if value is not None:
-                raise ValueError(f"{key} applies only to algorithm=variant, got {key}={value}")
+    _validate_algorithm(config)
 
 
-def _validate_variant(config: TrainConfig) -> None:
-    """Check that the config describes the networks and target ``build_variant`` builds.
-
-    The variant's name fixes Q, T and P, the actor and the loss constants, so the keys
-    that would contradict it must hold what the variant uses.
-    """
-    if config.variant not in VARIANT_NAMES:
+def _validate_algorithm(config: TrainConfig) -> None:
+    """The switches of ``config.algorithm`` that contradict each other (see :class:`LossConfig`)."""
+    algorithm, loss, nets = config.algorithm, config.loss, config.networks
+    if algorithm not in ALGORITHMS:
+        close = difflib.get_close_matches(algorithm, ALGORITHMS, n=1, cutoff=0.5)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got "
+                         f"{algorithm!r}{hint} (named variants: variant=NAME)")  # fmt: skip
+    drop = loss.top_quantiles_to_drop_per_net
+    if drop is None and algorithm == "tqc":
         raise ValueError(
-            f"variant must be one of {', '.join(VARIANT_NAMES)} for algorithm=variant, "
-            f"got {config.variant!r}"
+            "loss.top_quantiles_to_drop_per_net=none (the min over critics) does not apply "
+            "to algorithm=tqc, which drops d >= 0 atoms per critic"
         )
-    variant = parse_variant(config.variant)
-    if config.loss.pooled and not variant.truncate:
+    if drop is not None and algorithm == "sac":
         raise ValueError(
-            f"loss.pooled=true (P) needs truncation (T), and variant {variant.name!r} has no T; "
-            "set loss.pooled=false or pick a ...TPTD3 variant, TQC or TQC-small"
+            f"loss.top_quantiles_to_drop_per_net={drop}: algorithm=sac does not truncate "
+            "(its target is loss.k over critics); set it to none"
         )
-    fixed = {
-        "networks.actor_cells": (config.networks.actor_cells, ACTOR_CELLS),
-        "loss.pooled": (config.loss.pooled, variant.pooled),
-        "loss.kappa": (config.loss.kappa, 1.0),
-        "loss.alpha_init": (config.loss.alpha_init, 1.0),
-        "loss.target_entropy": (config.loss.target_entropy, None),
-    }
-    if not variant.quantile:
-        fixed["networks.n_quantiles"] = (config.networks.n_quantiles, 1)
-    if not variant.truncate:
-        fixed["loss.top_quantiles_to_drop_per_net"] = (
-            config.loss.top_quantiles_to_drop_per_net,
-            0,
+    if drop is not None and algorithm == "td3" and nets.n_quantiles == 1:
+        raise ValueError(
+            f"loss.top_quantiles_to_drop_per_net={drop} (T) needs quantile critics "
+            "(networks.n_quantiles > 1) for algorithm=td3; set it to none"
         )
-    if variant.family != "sac":
-        fixed["loss.k"] = (config.loss.k, None)
-    for key, (value, required) in fixed.items():
-        if value != required:
-            raise ValueError(
-                f"{key} must be {_format(required)} for variant {variant.name!r}, "
-                f"got {_format(value)}"
-            )
-
-
-def _format(value: Any) -> str:
-    """A config value as an override would write it (``256,256``, ``true``, ``none``)."""
-    if isinstance(value, tuple):
-        return ",".join(map(str, value))
-    return str(value).lower() if value is None or isinstance(value, bool) else str(value)
+    if loss.pooled and drop is None:
+        raise ValueError(
+            "loss.pooled=true (P) needs truncation (T), and "
+            "loss.top_quantiles_to_drop_per_net is none; set loss.pooled=false"
+        )
+    if loss.k is not None and algorithm != "sac":
+        raise ValueError(f"loss.k applies only to algorithm=sac, got loss.k={loss.k}")
+    if drop is None and nets.n_critics < 2:
+        raise ValueError(f"networks.n_critics must be >= 2 for the min over critics of "
+                         f"algorithm={algorithm}, got {nets.n_critics}")  # fmt: skip
+    if nets.critic_hidden_dtype != "float32" and algorithm != "tqc":
+        raise ValueError("networks.critic_hidden_dtype applies only to algorithm=tqc")
 
 
 def parse_seeds(text: str) -> list[int]:
