@@ -57,6 +57,16 @@ def variant_run(
     return config
 
 
+def runs_by_critics(study: str, names: tuple[str, ...], critics: tuple[int, ...]) -> list:
+    """Each variant of ``names`` with each ``N`` of ``critics``, labelled ``"NAME N=n"``."""
+    return [
+        variant_run(study, environment, f"{name} N={n_critics}", name, n_critics=n_critics)
+        for environment in STUDY_ENVIRONMENTS
+        for name in names
+        for n_critics in critics
+    ]
+
+
 def value_set(values: tuple[float, ...]) -> str:
     """``(1, 2.5)`` as ``{1, 2.5}``, for a study's line in ``tqc-rl list``."""
     return "{" + ", ".join(f"{value:g}" for value in values) + "}"

@@ -22,14 +22,15 @@ REPRODUCES = "TQC paper, Appendix D.1, Figure 10: " + runs_text(
 
 
 def build() -> list[TrainConfig]:
-    runs = []
-    for environment in STUDY_ENVIRONMENTS:
-        for n_critics in CRITICS:
-            config = paper_run("appendix_d1", environment, f"N={n_critics}")
-            config.networks.n_critics = n_critics
-            config.loss.top_quantiles_to_drop_per_net = DROP_PER_NET
-            runs.append(config)
-    return runs
+    return [run(environment, n) for environment in STUDY_ENVIRONMENTS for n in CRITICS]
+
+
+def run(environment: str, n_critics: int) -> TrainConfig:
+    """TQC on ``environment`` with ``n_critics`` critics and ``d = 2``."""
+    config = paper_run("appendix_d1", environment, f"N={n_critics}")
+    config.networks.n_critics = n_critics
+    config.loss.top_quantiles_to_drop_per_net = DROP_PER_NET
+    return config
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ N in {2, 3, 4, 6} and the five environments are our choice. See docs/studies.md.
 """
 
 from tqc_rl.recipes._paper import run_recipe
-from tqc_rl.recipes._studies import STUDY_ENVIRONMENTS, runs_text, value_set, variant_run
+from tqc_rl.recipes._studies import runs_by_critics, runs_text, value_set
 
 from tqc_rl.train.config import TrainConfig
 
@@ -22,12 +22,7 @@ REPRODUCES = "TQC paper, Appendix F.1, Figures 14-15: " + runs_text(
 
 
 def build() -> list[TrainConfig]:
-    return [
-        variant_run("appendix_f1", environment, f"{name} N={n_critics}", name, n_critics=n_critics)
-        for environment in STUDY_ENVIRONMENTS
-        for name in VARIANTS
-        for n_critics in CRITICS
-    ]
+    return runs_by_critics("appendix_f1", VARIANTS, CRITICS)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ The five environments are our choice. See docs/studies.md.
 """
 
 from tqc_rl.recipes._paper import run_recipe
-from tqc_rl.recipes._studies import STUDY_ENVIRONMENTS, runs_text, variant_run
+from tqc_rl.recipes._studies import runs_by_critics, runs_text
 
 from tqc_rl.train.config import TrainConfig
 
@@ -23,12 +23,7 @@ REPRODUCES = "TQC paper, Appendix F.3, Figure 18: " + runs_text(
 
 
 def build() -> list[TrainConfig]:
-    return [
-        variant_run("appendix_f3", environment, f"{name} N={n_critics}", name, n_critics=n_critics)
-        for environment in STUDY_ENVIRONMENTS
-        for name in VARIANTS
-        for n_critics in CRITICS
-    ]
+    return runs_by_critics("appendix_f3", VARIANTS, CRITICS)
 
 
 if __name__ == "__main__":

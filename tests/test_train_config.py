@@ -11,9 +11,11 @@ from tqc_rl.train.config import (
     config_from_dict,
     config_keys,
     config_to_dict,
+    upgrade_config_dict,
     validate_config,
 )
 from tqc_rl.train.recipes import RECIPES
+from tqc_rl.variants import VARIANT_NAMES, parse_variant, variant_name
 
 
 def test_overrides_parse_each_type() -> None:
@@ -123,3 +125,33 @@ def test_list_names_every_recipe(capsys) -> None:
     out = capsys.readouterr().out
     for name in RECIPES:
         assert name in out
+
+
+def test_old_variant_configs_are_converted_on_load() -> None:
+    """Configs saved with ``algorithm=variant`` load as the variant's algorithm and switches."""
+    qtd3 = config_to_dict(apply_overrides(TrainConfig(), ["variant=QTD3"]))
+    old = {**qtd3, "algorithm": "variant", "variant": "QTD3",
+           "loss": {**qtd3["loss"], "top_quantiles_to_drop_per_net": 0}}  # fmt: skip
+    assert upgrade_config_dict(old) == qtd3 and old["variant"] == "QTD3"  # input kept
+    assert config_from_dict(old) == config_from_dict(qtd3)
+    qttd3 = {**old, "variant": "QTTD3"}  # T: d = 0 is kept
+    assert config_from_dict(qttd3).loss.top_quantiles_to_drop_per_net == 0
+    tqc = {**config_to_dict(TrainConfig()), "variant": None}
+    assert config_from_dict(tqc) == TrainConfig()
+    with pytest.raises(ValueError, match="unknown variant 'QXTD3'"):
+        config_from_dict({**old, "variant": "QXTD3"})
+
+
+@pytest.mark.parametrize("name", VARIANT_NAMES)
+def test_a_variant_is_a_config_and_its_name_reads_back(name: str) -> None:
+    config = apply_overrides(TrainConfig(), [f"variant={name}"])
+    validate_config(config)
+    assert variant_name(config) == name
+    switches = parse_variant(name)
+    assert config.algorithm == switches.family
+    assert config.networks.critic_cells == switches.critic_cells
+    assert (config.networks.n_quantiles > 1) == switches.quantile
+    assert (config.loss.top_quantiles_to_drop_per_net is not None) == switches.truncate
+    assert config.loss.pooled == switches.pooled
+    later = apply_overrides(TrainConfig(), [f"variant={name}", "networks.n_critics=3"])
+    assert later.networks.n_critics == 3  # later overrides win
