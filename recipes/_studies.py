@@ -11,8 +11,7 @@ from __future__ import annotations
 
 import importlib
 
-from tqc_rl.train.config import TrainConfig
-from tqc_rl.variants import apply_variant
+from tqc_rl.train.config import TrainConfig, apply_variant
 
 # Ours: the appendix figures' environments are not listed in the text; the five of Table 6.
 STUDY_ENVIRONMENTS = ("hopper", "halfcheetah", "walker2d", "ant", "humanoid")
@@ -43,7 +42,7 @@ def variant_run(
 ) -> TrainConfig:
     """The named variant ``name`` with ``N = n_critics`` on the paper setting.
 
-    :func:`~tqc_rl.variants.apply_variant` sets its switches (critics 3x512 with B, else
+    :func:`~tqc_rl.train.config.apply_variant` sets its switches (critics 3x512 with B, else
     2x256; ``M`` 25 with Q, else 1; ``d`` Table 6's with T, else none); ``drop`` replaces
     Table 6's ``d``, ``k`` is the SAC family's, and ``random_steps`` is the algorithm's
     :data:`WARMUP_RANDOM_STEPS`.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import site
 import subprocess
 import sys
@@ -28,7 +29,10 @@ def _run(*argv: str | Path, **kwargs) -> subprocess.CompletedProcess:
 
 @pytest.mark.timeout(120)  # a wheel build, a venv, two CLI calls
 def test_wheel_installs_the_recipes(tmp_path: Path) -> None:
-    _run(sys.executable, "-m", "pip", "wheel", ROOT, "--no-deps", "--no-build-isolation",
+    source = tmp_path / "source"  # a copy: a build leaves build/ and *.egg-info behind
+    ignore = shutil.ignore_patterns(".*", "build", "*.egg-info", "__pycache__", "runs")
+    shutil.copytree(ROOT, source, ignore=ignore)
+    _run(sys.executable, "-m", "pip", "wheel", source, "--no-deps", "--no-build-isolation",
          "-q", "-w", tmp_path / "dist", cwd=tmp_path)  # fmt: skip
     (wheel,) = (tmp_path / "dist").glob("tqc_rl-*.whl")
     venv = tmp_path / "venv"
@@ -44,9 +48,7 @@ def test_wheel_installs_the_recipes(tmp_path: Path) -> None:
     (purelib / "dependencies.pth").write_text("\n".join(dict.fromkeys(dependencies)) + "\n")
     outside = tmp_path / "elsewhere"
     outside.mkdir()
-    where = _run(
-        python, "-c", "import tqc_rl.recipes as r; print(r.__file__)", cwd=outside
-    ).stdout.strip()
+    where = _run(python, "-c", "import tqc_rl.recipes as r; print(r.__file__)", cwd=outside)
     assert Path(where.stdout.strip()).is_relative_to(purelib), where.stdout
     listed = _run(venv / "bin" / "tqc-rl", "list", cwd=outside).stdout.splitlines()
     assert sorted(line.split()[0] for line in listed) == RECIPE_FILES

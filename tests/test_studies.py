@@ -23,11 +23,11 @@ from tqc_rl.train.config import (
     config_from_dict,
     config_to_dict,
     validate_config,
+    variant_name,
 )
 from tqc_rl.train.loop import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
 from tqc_rl.train.plotting import plot_study
 from tqc_rl.train.recipes import RECIPES
-from tqc_rl.variants import variant_name
 
 STUDIES = [name for name in RECIPES if name.startswith("appendix_")]
 

@@ -13,9 +13,10 @@ from tqc_rl.train.config import (
     config_to_dict,
     upgrade_config_dict,
     validate_config,
+    variant_name,
 )
 from tqc_rl.train.recipes import RECIPES
-from tqc_rl.variants import VARIANT_NAMES, parse_variant, variant_name
+from tqc_rl.variants import VARIANT_NAMES, parse_variant
 
 
 def test_overrides_parse_each_type() -> None:

@@ -1,8 +1,8 @@
 """Named variants of Appendices E and F (TD3 with Q/B/T/P, SAC with N critics, k-SAC, kQ-SAC,
 TQC with small and big critics), the networks they need, and the TorchRL critic adapter.
 
-A variant is a set of config values: ``apply_variant(config, name)`` sets them (for any name
-of :data:`VARIANTS`), ``variant_name(config)`` reads the name back, and
+A variant is a set of config values: :func:`tqc_rl.train.config.apply_variant` sets them (for
+any name of :data:`VARIANTS`), :func:`~tqc_rl.train.config.variant_name` reads the name back, and
 :func:`tqc_rl.train.algorithms.build_algorithm` builds every variant from its config.
 ``make_collection_policy(loss, action_spec)`` is the policy that collects for a loss. See
 ``docs/variants.md`` for the table.
@@ -13,7 +13,7 @@ from __future__ import annotations
 import difflib
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
@@ -24,9 +24,6 @@ from torchrl.objectives import LossModule
 
 from tqc_rl.modules import QuantileCriticEnsemble, _check_action_spec
 from tqc_rl.objectives.td3 import QuantileTD3Loss
-
-if TYPE_CHECKING:  # tqc_rl.train imports this module
-    from tqc_rl.train.config import TrainConfig
 
 SMALL_CRITIC_CELLS = (256, 256)
 BIG_CRITIC_CELLS = (512, 512, 512)
@@ -198,13 +195,14 @@ class Variant:
 _TD3_LETTERS = "QBTP"
 
 
-def _td3_name(quantile: bool, big: bool, truncate: bool, pooled: bool) -> str:
+def td3_variant_name(quantile: bool, big: bool, truncate: bool, pooled: bool) -> str:
+    """The TD3-family name of a switch set, e.g. ``QBTPTD3``."""
     flags = (quantile, big, truncate, pooled)
     return "".join(letter for letter, on in zip(_TD3_LETTERS, flags, strict=True) if on) + "TD3"
 
 
 _TD3_VARIANTS = {
-    _td3_name(q, b, t, p): Variant(_td3_name(q, b, t, p), "td3", q, b, t, p)
+    td3_variant_name(q, b, t, p): Variant(td3_variant_name(q, b, t, p), "td3", q, b, t, p)
     for q in (False, True)
     for b in (False, True)
     for t in ((False, True) if q else (False,))
@@ -221,8 +219,6 @@ _OTHER_VARIANTS = {
 VARIANTS: dict[str, Variant] = {**_TD3_VARIANTS, **_OTHER_VARIANTS}
 """The named variants of Appendices E and F; each is a set of config values."""
 VARIANT_NAMES: tuple[str, ...] = tuple(VARIANTS)
-DEFAULT_ATOMS = 25  # M of a Q variant when the config has scalar critics (Table 5)
-DEFAULT_DROP = 2  # d of a T variant when the config has no truncation
 
 
 def parse_variant(name: str) -> Variant:
@@ -235,47 +231,3 @@ def parse_variant(name: str) -> Variant:
         raise ValueError(
             f"unknown variant {name!r}{hint} (variants: {', '.join(VARIANT_NAMES)})"
         ) from None
-
-
-def apply_variant(config: TrainConfig, name: str) -> TrainConfig:
-    """``config`` (changed in place and returned) set to the named variant's switches.
-
-    ``algorithm`` is the variant's family; the critics are 3x512 with B, else 2x256;
-    ``networks.n_quantiles`` is 1 without Q (with Q the config's ``M``, or 25 where it was 1);
-    ``loss.top_quantiles_to_drop_per_net`` is ``None`` (no truncation) without T (with T the
-    config's ``d``, or 2 where it was ``None``); ``loss.pooled`` is P; ``loss.k`` is kept for
-    the SAC family and ``None`` otherwise. Every other value (``N``, the actor, the optimiser)
-    stays the config's.
-    """
-    variant = parse_variant(name)
-    nets, loss = config.networks, config.loss
-    config.algorithm = variant.family
-    nets.critic_cells = variant.critic_cells
-    if not variant.quantile:
-        nets.n_quantiles = 1
-    elif nets.n_quantiles == 1:
-        nets.n_quantiles = DEFAULT_ATOMS
-    if not variant.truncate:
-        loss.top_quantiles_to_drop_per_net = None
-    elif loss.top_quantiles_to_drop_per_net is None:
-        loss.top_quantiles_to_drop_per_net = DEFAULT_DROP
-    loss.pooled = variant.pooled
-    if variant.family != "sac":
-        loss.k = None
-    return config
-
-
-def variant_name(config: TrainConfig) -> str:
-    """The name of the variant whose switches ``config`` has (inverse of :func:`apply_variant`).
-
-    Q is ``networks.n_quantiles > 1`` (always on for TQC), B is ``critic_cells == 3x512``,
-    T is a ``loss.top_quantiles_to_drop_per_net`` that is not ``None``, P is ``loss.pooled``.
-    """
-    big = tuple(config.networks.critic_cells) == BIG_CRITIC_CELLS
-    if config.algorithm == "tqc":
-        return "TQC" if big else "TQC-small"
-    quantile = config.networks.n_quantiles > 1
-    if config.algorithm == "sac":
-        return "Q" * quantile + "B" * big + "SAC"
-    truncate = config.loss.top_quantiles_to_drop_per_net is not None
-    return _td3_name(quantile, big, truncate, truncate and config.loss.pooled)

@@ -2,7 +2,7 @@
 
 :func:`build_algorithm` builds every algorithm of :data:`~tqc_rl.train.config.ALGORITHMS`
 (TQC, the SAC family, the TD3 family) and so every named variant of Appendices E and F,
-which are configs (:func:`tqc_rl.variants.apply_variant`).
+which are configs (:func:`tqc_rl.train.config.apply_variant`).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ from typing import Any
 
 import torch
 
-from tqc_rl.variants import apply_variant, parse_variant
+from tqc_rl.variants import BIG_CRITIC_CELLS, parse_variant, td3_variant_name
 
 ALGORITHMS = ("tqc", "sac", "td3")
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb")
@@ -122,7 +122,7 @@ class TrainConfig:
     transitions have been collected, then one env step and one update alternate.
     ``algorithm`` is the family (one of :data:`ALGORITHMS`: TQC, SAC with ``N`` critics,
     TD3); a named variant of Appendices E and F is a set of values of this config
-    (:func:`tqc_rl.variants.apply_variant`, the override ``variant=NAME``). ``label`` is a
+    (:func:`apply_variant`, the override ``variant=NAME``). ``label`` is a
     study's name for the run (plot legends, tables).
     """
 
@@ -216,7 +216,7 @@ def parse_value(key: str, annotation: Any, text: str) -> Any:
 def apply_overrides(config: TrainConfig, overrides: Sequence[str]) -> TrainConfig:
     """Return a copy of ``config`` with dotted ``key=value`` overrides applied.
 
-    ``variant=NAME`` sets the values of a named variant (:func:`tqc_rl.variants.apply_variant`)
+    ``variant=NAME`` sets the values of a named variant (:func:`apply_variant`)
     where it stands, so that later items override them. Raises ``ValueError`` for a malformed
     item, an unknown key or variant (naming the closest) or a value of the wrong type.
     """
@@ -297,6 +297,8 @@ def copy_config(config: TrainConfig) -> TrainConfig:
 
 CRITIC_HIDDEN_DTYPES = {"float32": None, "bfloat16": torch.bfloat16}
 VARIANT_KEY = "variant"  # the override that sets a named variant's values
+DEFAULT_ATOMS = 25  # M of a Q variant when the config has scalar critics (Table 5)
+DEFAULT_DROP = 2  # d of a T variant when the config has no truncation
 
 
 def validate_config(config: TrainConfig) -> None:
@@ -410,6 +412,51 @@ def _validate_algorithm(config: TrainConfig) -> None:
                          f"algorithm={algorithm}, got {nets.n_critics}")  # fmt: skip
     if nets.critic_hidden_dtype != "float32" and algorithm != "tqc":
         raise ValueError("networks.critic_hidden_dtype applies only to algorithm=tqc")
+
+
+def apply_variant(config: TrainConfig, name: str) -> TrainConfig:
+    """``config`` (changed in place and returned) set to the named variant's switches.
+
+    ``algorithm`` is the variant's family (see :data:`tqc_rl.variants.VARIANTS`); the critics
+    are 3x512 with B, else 2x256;
+    ``networks.n_quantiles`` is 1 without Q (with Q the config's ``M``, or 25 where it was 1);
+    ``loss.top_quantiles_to_drop_per_net`` is ``None`` (no truncation) without T (with T the
+    config's ``d``, or 2 where it was ``None``); ``loss.pooled`` is P; ``loss.k`` is kept for
+    the SAC family and ``None`` otherwise. Every other value (``N``, the actor, the optimiser)
+    stays the config's.
+    """
+    variant = parse_variant(name)
+    nets, loss = config.networks, config.loss
+    config.algorithm = variant.family
+    nets.critic_cells = variant.critic_cells
+    if not variant.quantile:
+        nets.n_quantiles = 1
+    elif nets.n_quantiles == 1:
+        nets.n_quantiles = DEFAULT_ATOMS
+    if not variant.truncate:
+        loss.top_quantiles_to_drop_per_net = None
+    elif loss.top_quantiles_to_drop_per_net is None:
+        loss.top_quantiles_to_drop_per_net = DEFAULT_DROP
+    loss.pooled = variant.pooled
+    if variant.family != "sac":
+        loss.k = None
+    return config
+
+
+def variant_name(config: TrainConfig) -> str:
+    """The name of the variant whose switches ``config`` has (inverse of :func:`apply_variant`).
+
+    Q is ``networks.n_quantiles > 1`` (always on for TQC), B is ``critic_cells == 3x512``,
+    T is a ``loss.top_quantiles_to_drop_per_net`` that is not ``None``, P is ``loss.pooled``.
+    """
+    big = tuple(config.networks.critic_cells) == BIG_CRITIC_CELLS
+    if config.algorithm == "tqc":
+        return "TQC" if big else "TQC-small"
+    quantile = config.networks.n_quantiles > 1
+    if config.algorithm == "sac":
+        return "Q" * quantile + "B" * big + "SAC"
+    truncate = config.loss.top_quantiles_to_drop_per_net is not None
+    return td3_variant_name(quantile, big, truncate, truncate and config.loss.pooled)
 
 
 def parse_seeds(text: str) -> list[int]:
