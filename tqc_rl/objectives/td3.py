@@ -43,7 +43,7 @@ class QuantileTD3Loss(EnsembleCriticLoss):
     the mean atom of critic 0 (``actor_objective="first_critic"``, TD3's ``Q_1(s, pi(s))``
     for ``M = 1``) or of all ``N * M`` atoms (``"all_critics"``, TQC's choice), critics
     frozen. B (big critics) is a property of ``qvalue_network``, see
-    :func:`tqc_rl.variants.build_variant`.
+    :func:`tqc_rl.train.algorithms.build_algorithm`.
 
     The loss is stateless: :meth:`forward` returns both terms every call. TD3's delayed
     policy and target updates (every ``policy_delay`` critic steps) are applied by
