@@ -95,10 +95,9 @@ class _ReLUFromOutput(torch.autograd.Function):
 
     Same values and gradients as ``torch.relu``. Under ``torch.compile`` on a CPU,
     ``torch.relu``'s backward makes inductor store a boolean mask per activation, and in
-    torch 2.14 that store is scalar code: 3.6-4.3 ms per ``[5, 256, 512]`` activation
-    against 0.07-0.09 ms for the ReLU itself (``python -m bench.kernels``). ``out`` is
-    saved anyway (the next layer's weight gradient needs it), so this backward costs no
-    memory.
+    torch 2.14 that store is scalar code, far slower than the ReLU itself (measured in
+    docs/training.md, ``python -m bench.kernels``). ``out`` is saved anyway (the next
+    layer's weight gradient needs it), so this backward costs no memory.
     """
 
     generate_vmap_rule = True  # TorchRL's losses vmap critics over stacked parameters
