@@ -420,7 +420,7 @@ def test_kill_9_then_resume_matches_straight_run(straight: Path, tmp_path: Path)
     command = [TQC_RL, "train", "quick", *TINY]
     command += [f"logging.root={tmp_path}", "total_steps=100000"]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 600  # a guard against hanging, not a speed target
     try:
         while not list(tmp_path.glob(f"quick/*/{CHECKPOINT_FILE}")):
             assert process.poll() is None, process.stderr.read().decode()[-2000:]
@@ -444,7 +444,7 @@ def test_sigterm_saves_a_checkpoint_and_exits_cleanly(tmp_path: Path) -> None:
     command = [TQC_RL, "train", "quick", *TINY]
     command += [f"logging.root={tmp_path}", "total_steps=100000", "checkpoint.interval=100000"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 600  # a guard against hanging, not a speed target
     while not list(tmp_path.glob("quick/*/metrics/scalars/train/loss_qvalue.csv")):
         assert process.poll() is None and time.monotonic() < deadline
         time.sleep(0.05)

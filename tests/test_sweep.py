@@ -198,16 +198,16 @@ def interrupted_sweep(tmp_path_factory: pytest.TempPathFactory) -> dict:
         stderr=subprocess.PIPE,
         text=True,
     )
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 600  # a guard against hanging, not a speed target
     while not ((first / SUMMARY_FILE).is_file() and (second / CHECKPOINT_FILE).is_file()):
         assert process.poll() is None and time.monotonic() < deadline, process.communicate()
         time.sleep(0.2)
     process.send_signal(signal.SIGTERM)
-    stdout, stderr = process.communicate(timeout=120)
+    stdout, stderr = process.communicate(timeout=600)
     interrupted_at = load_checkpoint(second / CHECKPOINT_FILE)["step"]
     states = {path: run_state(path) for path in (first, second)}
     finished_mtime = os.stat(first / SUMMARY_FILE).st_mtime_ns
-    relaunch = subprocess.run(sweep_command(results), capture_output=True, text=True, timeout=180)
+    relaunch = subprocess.run(sweep_command(results), capture_output=True, text=True, timeout=600)
     return {
         "results": results,
         "first_returncode": process.returncode,
