@@ -424,7 +424,7 @@ def test_kill_9_then_resume_matches_straight_run(straight: Path, tmp_path: Path)
     try:
         while not list(tmp_path.glob(f"quick/*/{CHECKPOINT_FILE}")):
             assert process.poll() is None, process.stderr.read().decode()[-2000:]
-            assert time.monotonic() < deadline, "no checkpoint within 120 s"
+            assert time.monotonic() < deadline, "no checkpoint within 600 s"
             time.sleep(0.05)
         time.sleep(0.1)  # let it run on past the checkpoint
         assert process.poll() is None
