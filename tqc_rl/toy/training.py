@@ -32,8 +32,9 @@ class ToySetup:
         grid_size: actions of the uniform grid the greedy policy maximises over.
         num_cells: hidden widths of every Q-/Z-network.
         iterations: TD-target computations + gradient steps.
-        lr: Adam learning rate; the appendix gives none, so Table 5's 3e-4 (the paper's
-            learning rate for every network).
+        lr: Adam learning rate; the appendix gives none. 1e-3 is the rate of the three
+            tried (1e-3, 3e-4, 1e-4; docs/toy.md) at which the most configurations settle
+            near the true value within the 3000 iterations.
         kappa: Huber threshold of the TQC loss.
     """
 
@@ -41,7 +42,7 @@ class ToySetup:
     grid_size: int = 2000
     num_cells: tuple[int, ...] = (50, 50)
     iterations: int = 3000
-    lr: float = 3e-4
+    lr: float = 1e-3
     kappa: float = 1.0
 
     def __post_init__(self) -> None:
