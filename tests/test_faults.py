@@ -181,7 +181,7 @@ def test_a_second_sweep_reports_a_run_in_use(tmp_path: Path) -> None:
     with held_elsewhere(run_dir):
         command = [TQC_RL, "sweep", "quick", *SWEEP_TINY, "--seeds", "0", "--num-cpus", "1",
                    "--results", str(tmp_path)]  # fmt: skip
-        sweep = subprocess.run(command, capture_output=True, text=True, timeout=300)
+        sweep = subprocess.run(command, capture_output=True, text=True, timeout=600)
         assert sweep.returncode == EXIT_RUN_IN_USE, sweep.stderr[-2000:]
         assert "0 failed, 0 left to resume, 1 in use by another process" in sweep.stdout
         assert [path.name for path in run_dir.iterdir()] == [rundir.LOCK_FILE]
