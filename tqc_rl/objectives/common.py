@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, TypedDict, Unpack
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
@@ -28,6 +28,26 @@ from torchrl.objectives.utils import ValueEstimators, default_value_kwargs
 from tqc_rl.objectives.functional import max_td_error
 
 Reduction = Literal["mean", "sum", "none"]
+
+
+class CriticLossOptions(TypedDict, total=False):
+    """Keyword options every loss here takes (see :class:`EnsembleCriticLoss`)."""
+
+    kappa: float
+    reduction: Reduction
+    use_prioritized_weights: Literal["auto"] | bool
+
+
+class MaxEntropyOptions(CriticLossOptions, total=False):
+    """Keyword options of the SAC-style losses (see :class:`MaxEntropyLoss`)."""
+
+    alpha_init: float
+    min_alpha: float | None
+    max_alpha: float | None
+    fixed_alpha: bool
+    target_entropy: Literal["auto"] | float
+    action_spec: TensorSpec | None
+    delay_qvalue: bool
 
 
 def reduce_loss(loss: Tensor, reduction: Reduction, weights: Tensor | None = None) -> Tensor:
@@ -294,23 +314,14 @@ class MaxEntropyLoss(EnsembleCriticLoss):
         target_entropy: Literal["auto"] | float = "auto",
         action_spec: TensorSpec | None = None,
         delay_qvalue: bool = True,
-        kappa: float = 1.0,
-        reduction: Reduction = "mean",
-        use_prioritized_weights: Literal["auto"] | bool = "auto",
+        **options: Unpack[CriticLossOptions],
     ) -> None:
         if alpha_init <= 0:
             raise ValueError(f"alpha_init must be > 0, got {alpha_init}")
         for name, value in (("min_alpha", min_alpha), ("max_alpha", max_alpha)):
             if value is not None and value <= 0:
                 raise ValueError(f"{name} must be > 0 or None, got {value}")
-        super().__init__(
-            actor_network,
-            qvalue_network,
-            delay_qvalue=delay_qvalue,
-            kappa=kappa,
-            reduction=reduction,
-            use_prioritized_weights=use_prioritized_weights,
-        )
+        super().__init__(actor_network, qvalue_network, delay_qvalue=delay_qvalue, **options)
         self.fixed_alpha = fixed_alpha
         log_alpha = torch.tensor(math.log(alpha_init), device=self._device)
         if fixed_alpha:

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Unpack
 
 from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
 from torch import Tensor
-from torchrl.data import TensorSpec
 
-from tqc_rl.objectives.common import MaxEntropyLoss, Reduction
+from tqc_rl.objectives.common import MaxEntropyLoss, MaxEntropyOptions
 from tqc_rl.objectives.functional import _check_k, critic_regression_loss, min_max_combination
 
 
@@ -77,16 +76,7 @@ class EnsembleSACLoss(MaxEntropyLoss):
         *,
         k: float = 1.0,
         quantile: bool = False,
-        kappa: float = 1.0,
-        alpha_init: float = 1.0,
-        min_alpha: float | None = None,
-        max_alpha: float | None = None,
-        fixed_alpha: bool = False,
-        target_entropy: Literal["auto"] | float = "auto",
-        action_spec: TensorSpec | None = None,
-        delay_qvalue: bool = True,
-        reduction: Reduction = "mean",
-        use_prioritized_weights: Literal["auto"] | bool = "auto",
+        **options: Unpack[MaxEntropyOptions],
     ) -> None:
         _check_k(k)
         n_critics = getattr(qvalue_network.module, "n_critics", None)
@@ -99,20 +89,7 @@ class EnsembleSACLoss(MaxEntropyLoss):
             raise ValueError(
                 f"quantile=False needs a scalar critic with n_quantiles=1, got {n_quantiles}"
             )
-        super().__init__(
-            actor_network,
-            qvalue_network,
-            kappa=kappa,
-            alpha_init=alpha_init,
-            min_alpha=min_alpha,
-            max_alpha=max_alpha,
-            fixed_alpha=fixed_alpha,
-            target_entropy=target_entropy,
-            action_spec=action_spec,
-            delay_qvalue=delay_qvalue,
-            reduction=reduction,
-            use_prioritized_weights=use_prioritized_weights,
-        )
+        super().__init__(actor_network, qvalue_network, **options)
         self.k = float(k)
         self.quantile = bool(quantile)
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, Unpack
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
@@ -10,7 +10,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import Tensor
 from torchrl.data import Bounded, TensorSpec
 
-from tqc_rl.objectives.common import EnsembleCriticLoss, Reduction
+from tqc_rl.objectives.common import CriticLossOptions, EnsembleCriticLoss
 from tqc_rl.objectives.functional import (
     _check_drop,
     critic_regression_loss,
@@ -115,10 +115,8 @@ class QuantileTD3Loss(EnsembleCriticLoss):
         actor_objective: Literal["first_critic", "all_critics"] = "first_critic",
         policy_noise: float = 0.2,
         noise_clip: float = 0.5,
-        kappa: float = 1.0,
         delay_targets: bool = True,
-        reduction: Reduction = "mean",
-        use_prioritized_weights: Literal["auto"] | bool = "auto",
+        **options: Unpack[CriticLossOptions],
     ) -> None:
         n_critics = getattr(qvalue_network.module, "n_critics", None)
         n_quantiles = getattr(qvalue_network.module, "n_quantiles", None)
@@ -135,9 +133,7 @@ class QuantileTD3Loss(EnsembleCriticLoss):
             qvalue_network,
             delay_actor=delay_targets,
             delay_qvalue=delay_targets,
-            kappa=kappa,
-            reduction=reduction,
-            use_prioritized_weights=use_prioritized_weights,
+            **options,
         )
         self.quantile = bool(quantile)
         self.top_quantiles_to_drop_per_net = top_quantiles_to_drop_per_net

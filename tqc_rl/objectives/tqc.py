@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Unpack
 
 from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
 from torch import Tensor
-from torchrl.data import TensorSpec
 
-from tqc_rl.objectives.common import MaxEntropyLoss, Reduction
+from tqc_rl.objectives.common import MaxEntropyLoss, MaxEntropyOptions
 from tqc_rl.objectives.functional import (
     _check_drop,
     dropped_atom_proportions,
@@ -95,17 +94,8 @@ class TQCLoss(MaxEntropyLoss):
         qvalue_network: TensorDictModule,
         *,
         top_quantiles_to_drop_per_net: int = 2,
-        kappa: float = 1.0,
         pooled: bool = True,
-        alpha_init: float = 1.0,
-        min_alpha: float | None = None,
-        max_alpha: float | None = None,
-        fixed_alpha: bool = False,
-        target_entropy: Literal["auto"] | float = "auto",
-        action_spec: TensorSpec | None = None,
-        delay_qvalue: bool = True,
-        reduction: Reduction = "mean",
-        use_prioritized_weights: Literal["auto"] | bool = "auto",
+        **options: Unpack[MaxEntropyOptions],
     ) -> None:
         if top_quantiles_to_drop_per_net < 0:
             raise ValueError(
@@ -114,20 +104,7 @@ class TQCLoss(MaxEntropyLoss):
         n_quantiles = getattr(qvalue_network.module, "n_quantiles", None)
         if n_quantiles is not None:
             _check_drop(n_quantiles, top_quantiles_to_drop_per_net)
-        super().__init__(
-            actor_network,
-            qvalue_network,
-            alpha_init=alpha_init,
-            min_alpha=min_alpha,
-            max_alpha=max_alpha,
-            fixed_alpha=fixed_alpha,
-            target_entropy=target_entropy,
-            action_spec=action_spec,
-            delay_qvalue=delay_qvalue,
-            kappa=kappa,
-            reduction=reduction,
-            use_prioritized_weights=use_prioritized_weights,
-        )
+        super().__init__(actor_network, qvalue_network, **options)
         self.top_quantiles_to_drop_per_net = int(top_quantiles_to_drop_per_net)
         self.pooled = bool(pooled)
 
