@@ -4,6 +4,7 @@ the command line a recipe file runs when executed."""
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from tqc_rl.train.config import (
@@ -40,6 +41,19 @@ def paper_description(env_id: str, drop_per_net: int, total_steps: int, score: s
         f"TQC paper, Tables 5-6: {env_id}, d={drop_per_net}, {total_steps:.0e} steps "
         f"(paper: {score})"
     )
+
+
+def paper_recipe(
+    name: str, env_id: str, *, drop_per_net: int, total_steps: int, score: str
+) -> tuple[str, Callable[[], list[TrainConfig]]]:
+    """A paper recipe's ``REPRODUCES`` line and its ``build()``: one run of
+    :func:`paper_config` with Table 6's ``drop_per_net`` (d) and ``total_steps``; ``score``
+    is the paper's final score, for ``tqc-rl list``."""
+
+    def build() -> list[TrainConfig]:
+        return [paper_config(name, env_id, drop_per_net, total_steps)]
+
+    return paper_description(env_id, drop_per_net, total_steps, score), build
 
 
 def run_recipe(path: str) -> None:

@@ -1,20 +1,11 @@
-"""TQC on Ant-v5 as in the paper, with Table 5 and its Table 6 row.
+"""TQC on Ant-v5: Table 5, Table 6's d and steps (v5 stands for v3: docs/training.md)."""
 
-Gymnasium v5 stands in for the paper's v3 (which needs mujoco-py); see docs/training.md.
+from tqc_rl.recipes._paper import paper_recipe, run_recipe
 
-    python recipes/ant.py [key=value ...]
-    tqc-rl train ant [key=value ...]        # the same run
-"""
+REPRODUCES, build = paper_recipe(
+    "ant", "Ant-v5", drop_per_net=2, total_steps=5_000_000, score="Ant 8.0k"
+)
 
-from tqc_rl.recipes._paper import paper_config, paper_description, run_recipe
-
-ENV_ID, DROP_PER_NET, TOTAL_STEPS = "Ant-v5", 2, 5_000_000  # Table 6, on Gymnasium v5
-REPRODUCES = paper_description(ENV_ID, DROP_PER_NET, TOTAL_STEPS, score="Ant 8.0k")
-
-
-def build():
-    return [paper_config("ant", ENV_ID, DROP_PER_NET, TOTAL_STEPS)]
-
-
+# python recipes/ant.py [key=value ...] is tqc-rl train ant [...]
 if __name__ == "__main__":
     run_recipe(__file__)

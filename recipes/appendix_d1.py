@@ -3,10 +3,7 @@
 25 runs (run label x environment), 140M environment steps per seed, run one after the other.
 N in {1, 2, 3, 5, 10} and the five environments are our choice. See docs/studies.md.
 
-    python recipes/appendix_d1.py [key=value ...] [--seeds 0-9]
-    tqc-rl train appendix_d1 [key=value ...] [--seeds 0-9]    # the same runs
-    tqc-rl sweep appendix_d1 --seeds 0-9                       # in parallel on Ray
-    tqc-rl plot-study appendix_d1 runs/appendix_d1 -o appendix_d1.png
+Run it like every recipe (docs/studies.md), e.g. ``tqc-rl sweep appendix_d1 --seeds 0-9``.
 """
 
 from tqc_rl.recipes._paper import run_recipe

@@ -4,10 +4,7 @@ d = round(d_Table6 * M / 25), which keeps each environment's proportion of dropp
 20 runs (run label x environment), 112M environment steps per seed, run one after the other.
 M in {10, 25, 50, 100} and the five environments are our choice. See docs/studies.md.
 
-    python recipes/appendix_d2.py [key=value ...] [--seeds 0-9]
-    tqc-rl train appendix_d2 [key=value ...] [--seeds 0-9]    # the same runs
-    tqc-rl sweep appendix_d2 --seeds 0-9                       # in parallel on Ray
-    tqc-rl plot-study appendix_d2 runs/appendix_d2 -o appendix_d2.png
+Run it like every recipe (docs/studies.md), e.g. ``tqc-rl sweep appendix_d2 --seeds 0-9``.
 """
 
 from tqc_rl.recipes._paper import run_recipe

@@ -4,10 +4,7 @@ Hopper, HalfCheetah and HalfCheetah* (10 000 uniformly random initial steps).
 18 runs (run label x environment), 78M environment steps per seed, run one after the other.
 d in {0, 1, 2, 3, 5, 7} is our choice. See docs/studies.md.
 
-    python recipes/appendix_d3.py [key=value ...] [--seeds 0-9]
-    tqc-rl train appendix_d3 [key=value ...] [--seeds 0-9]    # the same runs
-    tqc-rl sweep appendix_d3 --seeds 0-9                       # in parallel on Ray
-    tqc-rl plot-study appendix_d3 runs/appendix_d3 -o appendix_d3.png
+Run it like every recipe (docs/studies.md), e.g. ``tqc-rl sweep appendix_d3 --seeds 0-9``.
 """
 
 from tqc_rl.recipes._paper import run_recipe

@@ -5,10 +5,7 @@ d in {0, 2}, N = 5 and M = 25 for the quantile variants (TD3, BTD3: N = 2).
 BTD3 and the five environments are our choice; with d = 0 the P switch changes nothing, so
 QTPTD3 and QBTPTD3 run only with d = 2. See docs/studies.md.
 
-    python recipes/appendix_e.py [key=value ...] [--seeds 0-9]
-    tqc-rl train appendix_e [key=value ...] [--seeds 0-9]    # the same runs
-    tqc-rl sweep appendix_e --seeds 0-9                       # in parallel on Ray
-    tqc-rl plot-study appendix_e runs/appendix_e -o appendix_e.png
+Run it like every recipe (docs/studies.md), e.g. ``tqc-rl sweep appendix_e --seeds 0-9``.
 """
 
 from tqc_rl.recipes._paper import run_recipe

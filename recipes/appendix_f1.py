@@ -3,10 +3,7 @@
 40 runs (run label x environment), 224M environment steps per seed, run one after the other.
 N in {2, 3, 4, 6} and the five environments are our choice. See docs/studies.md.
 
-    python recipes/appendix_f1.py [key=value ...] [--seeds 0-9]
-    tqc-rl train appendix_f1 [key=value ...] [--seeds 0-9]    # the same runs
-    tqc-rl sweep appendix_f1 --seeds 0-9                       # in parallel on Ray
-    tqc-rl plot-study appendix_f1 runs/appendix_f1 -o appendix_f1.png
+Run it like every recipe (docs/studies.md), e.g. ``tqc-rl sweep appendix_f1 --seeds 0-9``.
 """
 
 from tqc_rl.recipes._paper import run_recipe

@@ -5,10 +5,7 @@ k min(Q1, Q2) + (1 - k) max(Q1, Q2), N = 2 critics.
 other. k in {0, 0.25, 0.5, 0.75, 1} and the five environments are our choice. See
 docs/studies.md.
 
-    python recipes/appendix_f2.py [key=value ...] [--seeds 0-9]
-    tqc-rl train appendix_f2 [key=value ...] [--seeds 0-9]    # the same runs
-    tqc-rl sweep appendix_f2 --seeds 0-9                       # in parallel on Ray
-    tqc-rl plot-study appendix_f2 runs/appendix_f2 -o appendix_f2.png
+Run it like every recipe (docs/studies.md), e.g. ``tqc-rl sweep appendix_f2 --seeds 0-9``.
 """
 
 from tqc_rl.recipes._paper import run_recipe

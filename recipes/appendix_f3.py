@@ -4,10 +4,7 @@ d from Table 6.
 20 runs (run label x environment), 112M environment steps per seed, run one after the other.
 The five environments are our choice. See docs/studies.md.
 
-    python recipes/appendix_f3.py [key=value ...] [--seeds 0-9]
-    tqc-rl train appendix_f3 [key=value ...] [--seeds 0-9]    # the same runs
-    tqc-rl sweep appendix_f3 --seeds 0-9                       # in parallel on Ray
-    tqc-rl plot-study appendix_f3 runs/appendix_f3 -o appendix_f3.png
+Run it like every recipe (docs/studies.md), e.g. ``tqc-rl sweep appendix_f3 --seeds 0-9``.
 """
 
 from tqc_rl.recipes._paper import run_recipe

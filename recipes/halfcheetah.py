@@ -1,20 +1,15 @@
-"""TQC on HalfCheetah-v5 as in the paper, with Table 5 and its Table 6 row.
+"""TQC on HalfCheetah-v5: Table 5, Table 6's d and steps (v5 stands for v3: docs/training.md)."""
 
-Gymnasium v5 stands in for the paper's v3 (which needs mujoco-py); see docs/training.md.
+from tqc_rl.recipes._paper import paper_recipe, run_recipe
 
-    python recipes/halfcheetah.py [key=value ...]
-    tqc-rl train halfcheetah [key=value ...]        # the same run
-"""
+REPRODUCES, build = paper_recipe(
+    "halfcheetah",
+    "HalfCheetah-v5",
+    drop_per_net=0,
+    total_steps=5_000_000,
+    score="HalfCheetah 18.0k",
+)
 
-from tqc_rl.recipes._paper import paper_config, paper_description, run_recipe
-
-ENV_ID, DROP_PER_NET, TOTAL_STEPS = "HalfCheetah-v5", 0, 5_000_000  # Table 6, on Gymnasium v5
-REPRODUCES = paper_description(ENV_ID, DROP_PER_NET, TOTAL_STEPS, score="HalfCheetah 18.0k")
-
-
-def build():
-    return [paper_config("halfcheetah", ENV_ID, DROP_PER_NET, TOTAL_STEPS)]
-
-
+# python recipes/halfcheetah.py [key=value ...] is tqc-rl train halfcheetah [...]
 if __name__ == "__main__":
     run_recipe(__file__)

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import transition_batch
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
@@ -33,25 +34,6 @@ BOUNDS = [
 ]
 
 
-def _batch(action_dim: int, batch: int = 32) -> TensorDict:
-    generator = torch.Generator().manual_seed(0)
-    done = torch.zeros(batch, 1, dtype=torch.bool)
-    return TensorDict(
-        {
-            "observation": torch.randn(batch, OBS, generator=generator),
-            "action": torch.rand(batch, action_dim, generator=generator) * 2 - 1,
-            "next": {
-                "observation": torch.randn(batch, OBS, generator=generator),
-                "reward": torch.randn(batch, 1, generator=generator),
-                "done": done,
-                "terminated": done,
-                "truncated": done,
-            },
-        },
-        [batch],
-    )
-
-
 @pytest.mark.parametrize("loss_class", [TQCLoss, EnsembleSACLoss])
 @pytest.mark.parametrize("low, high", BOUNDS)
 def test_auto_target_gives_the_unit_space_temperature(loss_class, low, high) -> None:
@@ -75,7 +57,7 @@ def test_auto_target_gives_the_unit_space_temperature(loss_class, low, high) -> 
     for loss in (scaled, unit):
         loss.make_value_estimator(gamma=0.99)
         torch.manual_seed(1)  # the same pre-tanh draws for both
-        out = loss(_batch(action_dim))
+        out = loss(transition_batch(32, OBS, action_dim))
         (gradient,) = torch.autograd.grad(out["loss_alpha"], loss.log_alpha)
         results.append((out["loss_alpha"], gradient, out["entropy"]))
     (scaled_loss, scaled_grad, scaled_entropy), (unit_loss, unit_grad, unit_entropy) = results

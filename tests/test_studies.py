@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import tiny_run
 from test_train_resume import assert_same_state, logged_metrics
 from torchrl.data import Bounded
 
@@ -37,19 +38,7 @@ TABLE_6 = {"Hopper-v5": (5, 3_000_000), "HalfCheetah-v5": (0, 5_000_000),
            "Humanoid-v5": (2, 10_000_000)}  # fmt: skip
 FIVE = [(env_id, 0) for env_id in TABLE_6]
 SMALL, BIG = (256, 256), (512, 512, 512)
-SMOKE = [
-    "total_steps=100",
-    "networks.critic_cells=8",  # the studies' 2x256 actors are kept
-    "replay.batch_size=16",
-    "replay.capacity=200",
-    "eval.interval=50",
-    "eval.episodes=1",
-    "logging.interval=25",
-    "checkpoint.interval=50",
-    "logging.progress_bar=false",
-    "num_threads=1",
-    "optim.compile=false",
-]
+SMOKE = tiny_run(drop=("networks.actor_cells",))  # the studies' 2x256 actors are kept
 
 
 TABLE_6_D = "Table 6"  # stands for the environment's d in an expected run
@@ -258,20 +247,20 @@ def test_config_tells_the_truth_about_the_networks(config: TrainConfig) -> None:
     assert [w.shape[0] for w in actor[:-1]] == list(nets.actor_cells)
 
 
-TD3_RESUME = [
-    "random_steps=0",  # the TD3 family warms up for 25 000 steps; updates from step 32 here
-    "networks.critic_cells=16,16",
-    "replay.batch_size=32",
-    "replay.capacity=1000",
-    "eval.interval=100",
-    "eval.episodes=2",
-    "logging.interval=50",
-    "checkpoint.interval=100",
-    "logging.progress_bar=false",
-    "num_threads=1",
-    "optim.compile=false",
-    "seed=3",
-]
+TD3_RESUME = tiny_run(
+    {
+        "random_steps": 0,  # the TD3 family warms up for 25 000 steps; updates from step 32 here
+        "networks.critic_cells": "16,16",
+        "replay.batch_size": 32,
+        "replay.capacity": 1000,
+        "eval.interval": 100,
+        "eval.episodes": 2,
+        "logging.interval": 50,
+        "checkpoint.interval": 100,
+        "seed": 3,
+    },
+    drop=("total_steps", "networks.actor_cells"),
+)
 
 
 def test_td3_variant_resumes_bitwise(tmp_path: Path) -> None:

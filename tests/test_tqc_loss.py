@@ -6,6 +6,7 @@ import warnings
 
 import pytest
 import torch
+from helpers import transition_batch
 from tensordict import TensorDict
 from torch import nn
 from torchrl.data import Bounded
@@ -22,23 +23,7 @@ SPEC = Bounded(-1.0, 1.0, (ACT,))
 
 
 def make_batch(batch: int = 16, seed: int = 0, terminated=None, truncated=None) -> TensorDict:
-    generator = torch.Generator().manual_seed(seed)
-    terminated = torch.zeros(batch, 1, dtype=torch.bool) if terminated is None else terminated
-    truncated = torch.zeros(batch, 1, dtype=torch.bool) if truncated is None else truncated
-    return TensorDict(
-        {
-            "observation": torch.randn(batch, OBS, generator=generator),
-            "action": torch.rand(batch, ACT, generator=generator) * 2 - 1,
-            "next": {
-                "observation": torch.randn(batch, OBS, generator=generator),
-                "reward": torch.randn(batch, 1, generator=generator),
-                "done": terminated | truncated,
-                "terminated": terminated,
-                "truncated": truncated,
-            },
-        },
-        batch_size=[batch],
-    )
+    return transition_batch(batch, OBS, ACT, seed=seed, terminated=terminated, truncated=truncated)
 
 
 def make_loss(**kwargs) -> TQCLoss:

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers import tiny_run
 
 from tqc_rl.cli import main
 from tqc_rl.train.checkpoint import load_checkpoint
@@ -19,20 +20,7 @@ from tqc_rl.train.rundir import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, 
 
 RECIPES_DIR = Path(__file__).resolve().parents[1] / "recipes"
 SINGLE_RUN_RECIPES = [name for name, recipe in RECIPES.items() if len(recipe.build()) == 1]
-SMOKE = [
-    "total_steps=100",
-    "networks.actor_cells=8",
-    "networks.critic_cells=8",
-    "replay.batch_size=16",
-    "replay.capacity=200",
-    "eval.interval=50",
-    "eval.episodes=1",
-    "logging.interval=25",
-    "checkpoint.interval=50",
-    "logging.progress_bar=false",
-    "num_threads=1",
-    "optim.compile=false",  # compilation costs tens of seconds; tests/test_tqc_loss.py covers it
-]
+SMOKE = tiny_run()
 
 
 @pytest.fixture(scope="module")

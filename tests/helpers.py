@@ -1,0 +1,62 @@
+"""What several test modules share: random transition batches and the overrides of tiny runs."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from tensordict import TensorDict
+
+# A run of seconds: small buffer and batch, an evaluation, a log and a checkpoint every few
+# dozen steps, one thread, eager updates (compilation costs tens of seconds; the compiled
+# path has its own tests).
+TINY_RUN: dict[str, object] = {
+    "total_steps": 100,
+    "networks.actor_cells": 8,
+    "networks.critic_cells": 8,
+    "replay.batch_size": 16,
+    "replay.capacity": 200,
+    "eval.interval": 50,
+    "eval.episodes": 1,
+    "logging.interval": 25,
+    "checkpoint.interval": 50,
+    "logging.progress_bar": "false",
+    "num_threads": 1,
+    "optim.compile": "false",
+}
+
+
+def tiny_run(changes: Mapping[str, object] = {}, drop: tuple[str, ...] = ()) -> list[str]:
+    """``key=value`` overrides: :data:`TINY_RUN` with ``changes`` applied, ``drop`` left out."""
+    settings = {**TINY_RUN, **changes}
+    return [f"{key}={value}" for key, value in settings.items() if key not in drop]
+
+
+def transition_batch(
+    batch: int,
+    obs_dim: int,
+    action_dim: int,
+    *,
+    seed: int = 0,
+    terminated: torch.Tensor | None = None,
+    truncated: torch.Tensor | None = None,
+) -> TensorDict:
+    """A random batch ``[batch]`` in TorchRL's layout, actions in ``[-1, 1]``, drawn from
+    ``seed``; ``terminated`` and ``truncated`` ``[batch, 1]`` default to all ``False``."""
+    generator = torch.Generator().manual_seed(seed)
+    terminated = torch.zeros(batch, 1, dtype=torch.bool) if terminated is None else terminated
+    truncated = torch.zeros(batch, 1, dtype=torch.bool) if truncated is None else truncated
+    return TensorDict(
+        {
+            "observation": torch.randn(batch, obs_dim, generator=generator),
+            "action": torch.rand(batch, action_dim, generator=generator) * 2 - 1,
+            "next": {
+                "observation": torch.randn(batch, obs_dim, generator=generator),
+                "reward": torch.randn(batch, 1, generator=generator),
+                "done": terminated | truncated,
+                "terminated": terminated,
+                "truncated": truncated,
+            },
+        },
+        batch_size=[batch],
+    )
