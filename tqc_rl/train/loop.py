@@ -13,7 +13,7 @@ import math
 import signal
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -119,12 +119,20 @@ class Trainer:
     ``config.device`` and the logger. Bad config values raise ``ValueError`` before
     anything is written to ``run_dir``; ``None`` creates a new one (:func:`new_run_dir`)
     once the pieces are built. The run directory's lock is held until :meth:`close`
-    (:class:`RunLockedError` when another process holds it).
+    (:class:`RunLockedError` when another process holds it). ``on_evaluation(step, mean,
+    std)`` is called after each evaluation.
     """
 
-    def __init__(self, config: TrainConfig, run_dir: Path | None = None) -> None:
+    def __init__(
+        self,
+        config: TrainConfig,
+        run_dir: Path | None = None,
+        *,
+        on_evaluation: Callable[[int, float, float], None] | None = None,
+    ) -> None:
         validate_config(config)
         self.config = config
+        self.on_evaluation = on_evaluation
         self.device = torch.device(config.device)
         if config.num_threads:
             torch.set_num_threads(config.num_threads)
@@ -336,6 +344,8 @@ class Trainer:
         )
         mean, std = returns.mean().item(), returns.std(unbiased=False).item()
         self.evaluations.append((self.step, mean, std))
+        if self.on_evaluation is not None:
+            self.on_evaluation(self.step, mean, std)
         self.logger.log_scalar("eval/return_mean", mean, self.step)
         self.logger.log_scalar("eval/return_std", std, self.step)
         with open(self.run_dir / EVALUATIONS_FILE, "a") as file:
@@ -434,13 +444,19 @@ class Trainer:
         self._lock.close()
 
 
-def train(config: TrainConfig, run_dir: str | Path | None = None) -> TrainResult:
+def train(
+    config: TrainConfig,
+    run_dir: str | Path | None = None,
+    *,
+    on_evaluation: Callable[[int, float, float], None] | None = None,
+) -> TrainResult:
     """Start a run of ``config`` in ``run_dir`` (default: :func:`new_run_dir`).
 
-    Raises :class:`RunLockedError` when another process holds ``run_dir``.
+    ``on_evaluation(step, mean, std)`` is called after each evaluation. Raises
+    :class:`RunLockedError` when another process holds ``run_dir``.
     """
     validate_config(config)
-    trainer = Trainer(config, run_dir)
+    trainer = Trainer(config, run_dir, on_evaluation=on_evaluation)
     try:
         _write_json(trainer.run_dir / CONFIG_FILE, config_to_dict(config))
         return trainer.run()
@@ -448,14 +464,20 @@ def train(config: TrainConfig, run_dir: str | Path | None = None) -> TrainResult
         trainer.close()
 
 
-def resume(run_dir: str | Path, overrides: Sequence[str] = ()) -> TrainResult:
+def resume(
+    run_dir: str | Path,
+    overrides: Sequence[str] = (),
+    *,
+    on_evaluation: Callable[[int, float, float], None] | None = None,
+) -> TrainResult:
     """Continue the run in ``run_dir`` from its checkpoint (see :func:`load_run`).
 
-    Raises :class:`RunLockedError`, before changing anything, when another process holds
+    ``on_evaluation(step, mean, std)`` is called after each evaluation. Raises
+    :class:`RunLockedError`, before changing anything, when another process holds
     ``run_dir``.
     """
     config, state = load_run(run_dir, overrides)
-    trainer = Trainer(config, Path(run_dir))
+    trainer = Trainer(config, Path(run_dir), on_evaluation=on_evaluation)
     try:
         trainer.load_state_dict(state)
         _write_json(trainer.run_dir / CONFIG_FILE, config_to_dict(config))
