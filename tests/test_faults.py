@@ -35,7 +35,7 @@ import torch
 from test_train_resume import TINY, TOTAL, compare_with_straight, tiny_config
 
 from tqc_rl.cli import EXIT_RUN_IN_USE, EXIT_WRITE_FAILED, main
-from tqc_rl.sweep.runner import execute_run
+from tqc_rl.sweep.runner import run_trial
 from tqc_rl.train import checkpoint, loop, rundir
 from tqc_rl.train.checkpoint import (
     CheckpointError,
@@ -160,7 +160,7 @@ def test_a_held_run_is_refused_untouched_and_free_after_kill_9(
     assert load_checkpoint(run_dir / CHECKPOINT_FILE)["step"] == 200
 
 
-def test_a_sweep_task_skips_a_run_held_elsewhere(tmp_path: Path) -> None:
+def test_a_sweep_trial_leaves_a_run_held_elsewhere(tmp_path: Path) -> None:
     run_dir = tmp_path / "seed0"  # a run still writing its first steps: no checkpoint yet
     run_dir.mkdir()
     (run_dir / CONFIG_FILE).write_text("{}")
@@ -168,8 +168,8 @@ def test_a_sweep_task_skips_a_run_held_elsewhere(tmp_path: Path) -> None:
     config = config_to_dict(tiny_config(tmp_path))
     with held_elsewhere(run_dir):
         before = snapshot(run_dir)
-        report = execute_run(str(run_dir), config, cpus=1, attempt=1)
-        assert report["status"] == "in_use" and "in use by another process" in report["error"]
+        with pytest.raises(RunLockedError, match="in use by another process"):
+            run_trial({"run": {"run_dir": str(run_dir), "config": config}})
         assert snapshot(run_dir) == before  # not emptied as a start that saved no checkpoint
 
 

@@ -17,6 +17,7 @@ import pytest
 from tqc_rl.cli import main
 from tqc_rl.sweep.plan import expand_sweep, parse_grid, write_manifest
 from tqc_rl.sweep.results import ERROR_FILE, RunState, read_manifest, run_state, write_report
+from tqc_rl.sweep.runner import METRIC, TUNE_DIR
 from tqc_rl.train.checkpoint import load_checkpoint
 from tqc_rl.train.config import apply_overrides, config_to_dict, parse_seeds
 from tqc_rl.train.recipes import RECIPES, Recipe, get_recipe
@@ -189,7 +190,7 @@ def test_without_ray_says_how_to_install(
 @pytest.fixture(scope="module")
 def interrupted_sweep(tmp_path_factory: pytest.TempPathFactory) -> dict:
     """Launch one run at a time, SIGTERM once seed 0 finished and seed 1 checkpointed,
-    then re-launch with both CPUs until the end."""
+    then re-launch the same command (Tune restores the experiment) until the end."""
     results = tmp_path_factory.mktemp("sweep")
     first, second = run_dir(results, "Pendulum-v1", 0), run_dir(results, "Pendulum-v1", 1)
     process = subprocess.Popen(
@@ -207,7 +208,9 @@ def interrupted_sweep(tmp_path_factory: pytest.TempPathFactory) -> dict:
     interrupted_at = load_checkpoint(second / CHECKPOINT_FILE)["step"]
     states = {path: run_state(path) for path in (first, second)}
     finished_mtime = os.stat(first / SUMMARY_FILE).st_mtime_ns
-    relaunch = subprocess.run(sweep_command(results), capture_output=True, text=True, timeout=600)
+    experiments = sorted((results / "quick" / TUNE_DIR).iterdir())
+    relaunch = subprocess.run(sweep_command(results, "--max-concurrent", "1"),
+                              capture_output=True, text=True, timeout=600)  # fmt: skip
     return {
         "results": results,
         "first_returncode": process.returncode,
@@ -216,6 +219,7 @@ def interrupted_sweep(tmp_path_factory: pytest.TempPathFactory) -> dict:
         "interrupted_at": interrupted_at,
         "finished_mtime": finished_mtime,
         "relaunch": relaunch,
+        "experiments": experiments,
     }
 
 
@@ -244,6 +248,16 @@ def test_relaunch_resumes_skips_finished_and_reports_failures(interrupted_sweep:
         steps = [int(line.split(",")[0]) for line in (path / EVALUATIONS_FILE).open()]
         assert steps == list(range(100, TOTAL + 1, 100))
     assert "1 completed, 1 already finished, 2 failed" in relaunch.stdout
+    (experiment,) = interrupted_sweep["experiments"]  # the relaunch restored it, no new one
+    assert sorted((results / "quick" / TUNE_DIR).iterdir()) == [experiment]
+    (trial,) = experiment.glob("*Pendulum-v1_seed0*/result.json")  # Tune's record of seed 0
+    reports = [json.loads(line) for line in trial.open()]
+    evaluations = [line.split(",") for line in (first / EVALUATIONS_FILE).open()]
+    assert [(report["step"], report[METRIC]) for report in reports[:-1]] == [
+        (int(step), float(mean)) for step, mean, _ in evaluations
+    ]
+    summary = json.loads((first / SUMMARY_FILE).read_text())
+    assert reports[-1]["final_score"] == summary["final_score"]
     for seed in (0, 1):
         failed = run_dir(results, "NoSuchEnv-v0", seed)
         assert run_state(failed) is RunState.FAILED

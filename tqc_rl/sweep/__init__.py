@@ -1,8 +1,9 @@
-"""Sweeps: a recipe's runs x seeds x grid values, run as Ray tasks, resumable.
+"""Sweeps: a recipe's runs x seeds x grid values, run as Ray Tune trials, resumable.
 
 :mod:`tqc_rl.sweep.plan` expands a sweep into runs with stable run directories,
 :mod:`tqc_rl.sweep.results` reads their state and tabulates final scores (no Ray needed),
-:mod:`tqc_rl.sweep.runner` executes them on Ray (an optional extra, imported lazily).
+:mod:`tqc_rl.sweep.runner` executes them as one Ray Tune experiment (an optional extra,
+imported lazily).
 """
 
 from tqc_rl.sweep.plan import SweepRun, expand_sweep, parse_grid

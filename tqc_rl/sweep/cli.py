@@ -80,7 +80,7 @@ def sweep_command(args: argparse.Namespace) -> int:
     directory = write_manifest(args.results, args.recipe, runs).parent
     init_ray(args.address, args.num_cpus)
     try:
-        outcome = run_sweep(runs, args.cpus_per_run, args.gpus_per_run, args.retries,
+        outcome = run_sweep(runs, directory, args.cpus_per_run, args.gpus_per_run, args.retries,
                             args.max_concurrent, description=f"sweep {args.recipe}")  # fmt: skip
     except KeyboardInterrupt:
         print("aborted by a second signal: runs still saving resume from their last periodic "

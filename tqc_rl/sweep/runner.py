@@ -1,19 +1,26 @@
-"""Executing a sweep's runs as Ray tasks: resources, retries, progress and interruption.
+"""Executing a sweep's runs as Ray Tune trials: resources, retries, restore and interruption.
 
-Ray is an optional extra, imported only when a sweep starts (:func:`import_ray`). Each
-run is one task declaring ``num_cpus=cpus_per_run`` and ``num_gpus=gpus_per_run``; Ray
-places it on a node with those resources free. The driver retries a failed task (an
-exception in the run, or a crashed worker) ``retries`` times, resuming from the run's
-checkpoint when there is one. A task holds its run directory's lock
-(:func:`tqc_rl.train.rundir.hold_run`); a run that another process holds (a second sweep
-on the same results) is skipped and reported as ``in use``, its files untouched.
-SIGINT or SIGTERM to the driver cancels the tasks gracefully: Ray delivers the
-cancellation to each worker as SIGINT, the training loop saves a checkpoint and returns
-``interrupted``, and a re-launch resumes from there.
+Ray is an optional extra, imported only when a sweep starts (:func:`import_ray`). The
+sweep is one Tune experiment: ``param_space={"run": tune.grid_search([...])}`` holds one
+spec per run (its stable run directory and config, from :mod:`tqc_rl.sweep.plan`), and
+each trial is :func:`run_trial`, a function trainable declaring ``cpus_per_run`` CPUs and
+``gpus_per_run`` GPUs, that trains or resumes the run in its directory and reports every
+evaluation with ``tune.report``. The run directories stay ours; Tune's experiment folder
+(``<results>/<recipe>/tune/<name>``) only holds its bookkeeping. A re-launch of the same
+sweep restores that experiment (``Tuner.restore``); ``FailureConfig(max_failures=retries)``
+retries a failed trial, which resumes from the run's checkpoint. A trial holds its run
+directory's lock (:func:`tqc_rl.train.rundir.hold_run`); a run that another process
+holds fails its trial with :class:`RunLockedError`, its files untouched, and is reported
+as ``in use``. SIGINT (Tune's own handler) or SIGTERM (passed on to it as SIGINT) stops
+the experiment: Tune saves its state and stops the trials, and a re-launch resumes each
+run from its last checkpoint.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import logging
 import os
 import shutil
@@ -21,8 +28,8 @@ import signal
 import socket
 import threading
 import time
-from collections import deque
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,45 +40,54 @@ from tqc_rl.sweep.plan import SweepRun
 from tqc_rl.sweep.results import ERROR_FILE, RUNNING_FILE, RunState, run_state, write_json
 from tqc_rl.train.config import config_from_dict, config_to_dict
 from tqc_rl.train.loop import resume, train
-from tqc_rl.train.rundir import CHECKPOINT_FILE, LOCK_FILE, SUMMARY_FILE, RunLockedError, hold_run
+from tqc_rl.train.rundir import (
+    CHECKPOINT_FILE,
+    LOCK_FILE,
+    SUMMARY_FILE,
+    RunLockedError,
+    hold_run,
+)
 
-RAY_INSTALL_HINT = 'tqc-rl sweep needs Ray: pip install "tqc-rl[ray]" (or "ray[default]")'
-CANCEL_GRACE_S = 120.0  # how long interrupted tasks may take to save their checkpoints
-POLL_S = 0.5
+RAY_INSTALL_HINT = 'tqc-rl sweep needs Ray Tune: pip install "tqc-rl[ray]" (or "ray[tune]")'
+TUNE_DIR = "tune"  # <results>/<recipe>/tune/<experiment name>: Tune's bookkeeping
+METRIC = "return_mean"  # what each trial reports per evaluation, with "step" and "return_std"
+STALE_LOCK_WAIT_S = 30.0  # how long stopped trials' workers may take to release their runs
 
 
 def import_ray() -> Any:
-    """The ``ray`` module, or ``ModuleNotFoundError`` with the install hint."""
+    """The ``ray`` module with Tune, or ``ModuleNotFoundError`` with the install hint."""
     try:
         import ray
+        import ray.tune  # noqa: F401
     except ModuleNotFoundError:
         raise ModuleNotFoundError(RAY_INSTALL_HINT) from None
     return ray
 
 
-def execute_run(run_dir: str, config: dict[str, Any], cpus: int, attempt: int) -> dict[str, Any]:
-    """Body of one Ray task: finish the run in ``run_dir`` and report how it ended.
+def run_trial(spec: dict[str, Any]) -> None:
+    """The Tune function trainable of one run: ``spec`` is ``{"run": {"run_dir", "config"}}``.
 
-    Holds the run directory's lock throughout, and reports ``in_use`` without touching
-    the directory when another process holds it. Resumes from the checkpoint when there
-    is one; otherwise starts afresh in an emptied ``run_dir``. A ``sweep_running.json``
-    marker is held while it runs.
+    Holds the run directory's lock throughout (:class:`RunLockedError`, the directory
+    untouched, when another process holds it). A finished run reports its summary and
+    returns. Otherwise it resumes from the checkpoint when there is one, or starts
+    afresh in an emptied directory, reporting each evaluation (``step``, ``return_mean``,
+    ``return_std``) and at the end ``final_score``. A ``sweep_running.json`` marker is
+    held while it trains. A run that ends other than ``completed`` raises.
     """
-    import torch
+    from ray import tune
 
-    torch.set_num_threads(cpus)
-    directory = Path(run_dir)
-    try:
-        with hold_run(directory):
-            return _finish_run(directory, config, attempt)
-    except RunLockedError as error:
-        return {"status": "in_use", "host": socket.gethostname(), "error": str(error)}
+    directory = Path(spec["run"]["run_dir"])
+    with hold_run(directory):
+        skipped = run_state(directory) is RunState.COMPLETED
+        if not skipped:
+            _train_run(directory, spec["run"]["config"], tune.report)
+        summary = json.loads((directory / SUMMARY_FILE).read_text())
+        tune.report({"step": summary["env_steps"], "final_score": summary["final_score"],
+                     "skipped": skipped})  # fmt: skip
 
 
-def _finish_run(directory: Path, config: dict[str, Any], attempt: int) -> dict[str, Any]:
-    """:func:`execute_run` once the lock of ``directory`` is held."""
-    if run_state(directory) is RunState.COMPLETED:
-        return {"status": "completed", "host": socket.gethostname()}
+def _train_run(directory: Path, config: dict[str, Any], report: Any) -> None:
+    """Train or resume the run in ``directory`` (its lock held) to the end."""
     resumed = (directory / CHECKPOINT_FILE).is_file()
     if not resumed:  # remove the leftovers of a start that saved no checkpoint
         for entry in directory.iterdir():
@@ -81,36 +97,59 @@ def _finish_run(directory: Path, config: dict[str, Any], attempt: int) -> dict[s
                 entry.unlink()
     (directory / ERROR_FILE).unlink(missing_ok=True)
     marker = directory / RUNNING_FILE
-    write_json(marker, {"host": socket.gethostname(), "pid": os.getpid(), "attempt": attempt,
-                        "started": time.time()})  # fmt: skip
+    write_json(marker, {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()})
+
+    def on_evaluation(step: int, mean: float, std: float) -> None:
+        report({"step": step, METRIC: mean, "return_std": std})
+
     try:
-        result = resume(directory) if resumed else train(config_from_dict(config), directory)
+        if resumed:
+            result = resume(directory, on_evaluation=on_evaluation)
+        else:
+            result = train(config_from_dict(config), directory, on_evaluation=on_evaluation)
     finally:
         marker.unlink(missing_ok=True)
-    return {"status": result.status, "host": socket.gethostname()}
+    if result.status != "completed":
+        raise RuntimeError(f"{directory} stopped {result.status} at step {result.step}")
 
 
 @dataclass
 class SweepOutcome:
-    """How a launch ended: run directories per final state, and the failures' errors."""
+    """How a launch ended: run directories per final state, the failures' errors, and
+    Tune's ``ResultGrid`` (``results.get_dataframe()``: one row per trial)."""
 
     completed: list[Path] = field(default_factory=list)
     skipped: list[Path] = field(default_factory=list)
     interrupted: list[Path] = field(default_factory=list)
     in_use: list[Path] = field(default_factory=list)
+    stopped: list[Path] = field(default_factory=list)  # by a scheduler, without a signal
     failed: dict[Path, str] = field(default_factory=dict)
     signal_number: int | None = None
+    results: Any = None
+
+
+def _root_cause(error: BaseException) -> BaseException:
+    """The innermost exception behind a Tune/Ray error (``cause`` or ``__cause__``)."""
+    seen = {id(error)}
+    while True:
+        cause = getattr(error, "cause", None) or error.__cause__
+        if cause is None or id(cause) in seen:
+            return error
+        seen.add(id(cause))
+        error = cause
 
 
 def _error_text(error: BaseException) -> str:
-    """``Type: first line of the message`` of a task's exception (a Ray error's cause)."""
-    cause = getattr(error, "cause", None) or error
+    """``Type: first line of the message`` of a trial's root exception."""
+    cause = _root_cause(error)
     lines = str(cause).strip().splitlines()
     return f"{type(cause).__name__}: {lines[0]}" if lines else type(cause).__name__
 
 
 class _StopRequest:
-    """SIGINT/SIGTERM handlers that record the first signal; a second one aborts."""
+    """SIGTERM passed on to Tune as SIGINT (Tune handles only SIGINT); a second signal,
+    or a SIGINT outside Tune's run, raises ``KeyboardInterrupt``. ``signal_number``:
+    the signal that stopped Tune, if any."""
 
     def __init__(self) -> None:
         self.signal_number: int | None = None
@@ -125,13 +164,33 @@ class _StopRequest:
         return self
 
     def _handle(self, signum: int, frame: Any) -> None:
-        if self.signal_number is not None:
-            raise KeyboardInterrupt
+        if signum == signal.SIGINT or self.signal_number is not None:
+            raise KeyboardInterrupt  # Tune restores this handler after its first SIGINT
         self.signal_number = signum
+        signal.raise_signal(signal.SIGINT)
 
     def __exit__(self, *exc: object) -> None:
+        # Tune puts this handler back when its own caught a SIGINT (ours passes SIGTERM on).
+        if self._previous and signal.getsignal(signal.SIGINT) == self._handle:
+            self.signal_number = self.signal_number or signal.SIGINT
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
+
+
+@contextmanager
+def _quiet_tune() -> Iterator[None]:
+    """Silence Tune's terminal output (the progress bar and the summary replace it).
+
+    Tune's tables and trial tracebacks stay in its experiment folder (each failed
+    trial's ``error.txt``) and the summary prints one line per failed run.
+    """
+    tune_logger = logging.getLogger("ray.tune")
+    level = tune_logger.level
+    tune_logger.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        tune_logger.setLevel(level)
 
 
 def init_ray(address: str | None, num_cpus: int | None) -> None:
@@ -160,129 +219,161 @@ def check_resources(
             raise ValueError(f"{name} must be >= {minimum}, got {value}")
 
 
-class _Driver:
-    """Submits the runs, retries failures, shows progress and cancels on a signal."""
+def _progress_callback(tune: Any, runs: Sequence[SweepRun], description: str) -> Any:
+    """A Tune callback showing a tqdm bar: runs finished, and counts running/failed/pending.
 
-    def __init__(self, ray: Any, runs: Sequence[SweepRun], cpus_per_run: int,
-                 gpus_per_run: float, retries: int, max_concurrent: int | None,
-                 description: str) -> None:  # fmt: skip
-        self.ray = ray
-        self.task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(
-            execute_run
-        )
-        self.cpus_per_run, self.retries = cpus_per_run, retries
-        self.limit = max_concurrent or len(runs)
-        self.outcome = SweepOutcome()
-        self.queue: deque[tuple[SweepRun, int]] = deque()  # (run, attempt)
-        for run in runs:
-            if run_state(run.run_dir) is RunState.COMPLETED:
-                self.outcome.skipped.append(run.run_dir)
-            else:
-                self.queue.append((run, 1))
-        self.in_flight: dict[Any, tuple[SweepRun, int]] = {}  # ObjectRef -> (run, attempt)
-        self.bar = tqdm(total=len(runs), initial=len(self.outcome.skipped), unit="run",
-                        desc=description, dynamic_ncols=True)  # fmt: skip
-        self.shown: dict[str, int] = {}
+    Tune pickles it with the experiment (the bar is left out) and a restored experiment
+    shows it again.
+    """
 
-    def run(self, stop: _StopRequest) -> SweepOutcome:
-        try:
-            while (self.queue or self.in_flight) and stop.signal_number is None:
-                while self.queue and len(self.in_flight) < self.limit:
-                    run, attempt = self.queue.popleft()
-                    reference = self.task.remote(str(run.run_dir), config_to_dict(run.config),
-                                                 self.cpus_per_run, attempt)  # fmt: skip
-                    self.in_flight[reference] = (run, attempt)
-                self.show()
-                ready, _ = self.ray.wait(list(self.in_flight), num_returns=1, timeout=POLL_S)
-                for reference in ready:
-                    self.finish(reference, cancelled=False)
-            if stop.signal_number is not None:
-                self.cancel(stop.signal_number)
-        finally:
-            self.show()
+    class Progress(tune.Callback):
+        def setup(self, **info: Any) -> None:
+            finished = sum(run_state(run.run_dir) is RunState.COMPLETED for run in runs)
+            self.bar = tqdm(total=len(runs), initial=finished, unit="run", desc=description,
+                            dynamic_ncols=True)  # fmt: skip
+            self.shown: dict[str, int] = {}
+
+        def __getstate__(self) -> dict[str, Any]:
+            return {}
+
+        def on_step_end(self, iteration: int, trials: list, **info: Any) -> None:
+            statuses = [trial.status for trial in trials]
+            counts = {"running": statuses.count("RUNNING"), "failed": statuses.count("ERROR"),
+                      "pending": statuses.count("PENDING")}  # fmt: skip
+            if counts != self.shown:
+                self.shown = counts
+                self.bar.set_postfix(counts)
+
+        def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+            if not trial.last_result.get("skipped"):
+                self.bar.update(1)
+
+        def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+            self.bar.write(f"failed after {trial.num_failures} attempts: "
+                           f"{trial.config['run']['run_dir']}")  # fmt: skip
+
+        def on_experiment_end(self, trials: list, **info: Any) -> None:
             self.bar.close()
-        return self.outcome
 
-    def show(self) -> None:
-        """Update the bar's counts: running (a worker holds the run), failed, pending."""
-        running = sum((run.run_dir / RUNNING_FILE).is_file() for run, _ in self.in_flight.values())
-        counts = {"running": running, "failed": len(self.outcome.failed),
-                  "pending": len(self.queue) + len(self.in_flight) - running}  # fmt: skip
-        if counts != self.shown:
-            self.shown = counts
-            self.bar.set_postfix(counts)
+    return Progress()
 
-    def finish(self, reference: Any, cancelled: bool) -> None:
-        """Record how the task ended; requeue it while attempts are left."""
-        run, attempt = self.in_flight.pop(reference)
+
+def release_stale_markers(runs: Sequence[SweepRun]) -> None:
+    """Remove the ``sweep_running.json`` that stopped trials left, once their runs are free.
+
+    Tune stops the trials of an interrupted experiment by ending their workers, which
+    release the run directories' locks as they exit; this waits up to
+    ``STALE_LOCK_WAIT_S`` for that, and leaves the marker of a run still held.
+    """
+    stale = [run.run_dir for run in runs if (run.run_dir / RUNNING_FILE).is_file()]
+    deadline = time.monotonic() + STALE_LOCK_WAIT_S
+    while stale:
         try:
-            report = self.ray.get(reference)
-        except self.ray.exceptions.TaskCancelledError:
-            report = {"status": "interrupted"}  # cancelled before it started
-        except self.ray.exceptions.RayError as error:
-            if cancelled:
-                report = {"status": "interrupted"}
-            elif attempt <= self.retries:
-                self.queue.appendleft((run, attempt + 1))
+            with hold_run(stale[0]):
+                (stale[0] / RUNNING_FILE).unlink(missing_ok=True)
+            stale.pop(0)
+        except RunLockedError:
+            if time.monotonic() > deadline:
                 return
-            else:
-                self.fail(run, attempt, _error_text(error))
-                return
-        if report["status"] == "completed":
-            if not (run.run_dir / SUMMARY_FILE).is_file():
-                self.bar.write(f"{run.run_dir} completed on {report['host']} but its files are "
-                               "not visible here: is the results directory shared?")  # fmt: skip
-            self.outcome.completed.append(run.run_dir)
-            self.bar.update(1)
-        elif report["status"] == "in_use":
-            self.outcome.in_use.append(run.run_dir)
-            self.bar.write(f"skipped: {report['error']}")
-        elif not cancelled and attempt <= self.retries:  # a signal from outside the sweep
-            self.queue.appendleft((run, attempt + 1))
+            time.sleep(0.2)
+
+
+def _outcome(
+    runs: Sequence[SweepRun],
+    before: dict[Path, RunState],
+    grid: Any,
+    retries: int,
+    signal_number: int | None,
+) -> SweepOutcome:
+    """Sort the runs by how this launch left them; write ``sweep_error.json`` of failures."""
+    errors = {Path(result.config["run"]["run_dir"]): result.error for result in grid}
+    outcome = SweepOutcome(results=grid)
+    for run in runs:
+        error = errors.get(run.run_dir.resolve())
+        if before[run.run_dir] is RunState.COMPLETED:
+            outcome.skipped.append(run.run_dir)
+        elif run_state(run.run_dir) is RunState.COMPLETED:
+            outcome.completed.append(run.run_dir)
+        elif error is not None and isinstance(_root_cause(error), RunLockedError):
+            outcome.in_use.append(run.run_dir)
+        elif error is not None:
+            message = _error_text(error)
+            outcome.failed[run.run_dir] = message
+            write_json(run.run_dir / ERROR_FILE, {"error": message, "attempts": retries + 1})
+        elif signal_number is None:
+            outcome.stopped.append(run.run_dir)
         else:
-            self.outcome.interrupted.append(run.run_dir)
+            outcome.interrupted.append(run.run_dir)
+    outcome.signal_number = signal_number
+    return outcome
 
-    def fail(self, run: SweepRun, attempts: int, message: str) -> None:
-        self.outcome.failed[run.run_dir] = message
-        run.run_dir.mkdir(parents=True, exist_ok=True)
-        (run.run_dir / RUNNING_FILE).unlink(missing_ok=True)  # left by a crashed worker
-        write_json(run.run_dir / ERROR_FILE, {"error": message, "attempts": attempts})
-        self.bar.write(f"failed after {attempts} attempts: {run.run_dir}: {message}")
 
-    def cancel(self, signal_number: int) -> None:
-        """Cancel the tasks (Ray raises SIGINT in each worker) and wait for their checkpoints."""
-        self.outcome.signal_number = signal_number
-        self.bar.write(f"signal {signal_number}: stopping {len(self.in_flight)} runs "
-                       "(they save checkpoints)")  # fmt: skip
-        for reference in self.in_flight:
-            self.ray.cancel(reference, force=False)
-        deadline = time.monotonic() + CANCEL_GRACE_S
-        while self.in_flight and time.monotonic() < deadline:
-            ready, _ = self.ray.wait(list(self.in_flight), num_returns=len(self.in_flight),
-                                     timeout=POLL_S)  # fmt: skip
-            for reference in ready:
-                self.finish(reference, cancelled=True)
-        self.outcome.interrupted.extend(run.run_dir for run, _ in self.in_flight.values())
-        self.outcome.interrupted.extend(run.run_dir for run, _ in self.queue)
+def trial_dirname(trial: Any) -> str:
+    """A trial's folder in Tune's experiment: its run's ``<variant>_<env id>_seed<k>``."""
+    return "_".join(Path(trial.config["run"]["run_dir"]).parts[-3:])
+
+
+def experiment_name(runs: Sequence[SweepRun], settings: dict[str, Any]) -> str:
+    """A name that is the same for the same runs and settings: a re-launch restores it."""
+    text = json.dumps([[str(run.run_dir), config_to_dict(run.config)] for run in runs] +
+                      [settings], sort_keys=True, default=str)  # fmt: skip
+    return "sweep-" + hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
 def run_sweep(
     runs: Sequence[SweepRun],
+    directory: str | Path,
     cpus_per_run: int = 1,
     gpus_per_run: float = 0.0,
     retries: int = 1,
     max_concurrent: int | None = None,
     description: str = "sweep",
+    tune_config: Any = None,
 ) -> SweepOutcome:
-    """Execute the unfinished ``runs`` on the connected Ray; finished ones are skipped.
+    """Execute the unfinished ``runs`` as one Tune experiment stored in ``directory/tune``.
 
-    At most ``max_concurrent`` tasks are submitted at a time (``None``: all; Ray queues
-    what the cluster's resources cannot hold). Progress goes to a tqdm bar on stderr.
-    The first SIGINT/SIGTERM cancels the tasks gracefully (up to ``CANCEL_GRACE_S``
-    for their checkpoints), a second one raises ``KeyboardInterrupt``.
+    Finished runs are skipped (their trials report their summary). At most
+    ``max_concurrent`` trials run at a time (``None``: as many as the resources hold).
+    ``tune_config`` is a ``ray.tune.TuneConfig`` (a scheduler, a search algorithm over
+    ``{"run": grid_search([...])}``, ...); ``max_concurrent`` fills its
+    ``max_concurrent_trials`` when it has none. The same runs and settings restore
+    Tune's saved experiment. Progress goes to a tqdm bar on stderr. The first
+    SIGINT/SIGTERM stops the experiment gracefully, a second one raises
+    ``KeyboardInterrupt``.
     """
     check_resources(cpus_per_run, gpus_per_run, retries, max_concurrent)
-    driver = _Driver(import_ray(), runs, cpus_per_run, gpus_per_run, retries, max_concurrent,
-                     description)  # fmt: skip
-    with _StopRequest() as stop:
-        return driver.run(stop)
+    import_ray()
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # Tune's new output ignores verbose=0
+    from ray import tune
+
+    specs = [{"run_dir": str(run.run_dir.resolve()), "config": config_to_dict(run.config)}
+             for run in runs]  # fmt: skip
+    settings = {"cpus": cpus_per_run, "gpus": gpus_per_run, "retries": retries,
+                "max_concurrent": max_concurrent, "tune_config": repr(tune_config)}  # fmt: skip
+    storage = Path(directory).resolve() / TUNE_DIR
+    name = experiment_name(runs, settings)
+    trainable = tune.with_resources(run_trial, {"cpu": cpus_per_run, "gpu": gpus_per_run})
+    param_space = {"run": tune.grid_search(specs)}
+    before = {run.run_dir: run_state(run.run_dir) for run in runs}
+    if tune.Tuner.can_restore(storage / name):
+        tuner = tune.Tuner.restore(str(storage / name), trainable, restart_errored=True,
+                                   param_space=param_space)  # fmt: skip
+    else:
+        config = tune_config or tune.TuneConfig()
+        if config.max_concurrent_trials is None:
+            config = dataclasses.replace(config, max_concurrent_trials=max_concurrent)
+        if config.trial_dirname_creator is None:
+            config = dataclasses.replace(config, trial_dirname_creator=trial_dirname)
+        run_config = tune.RunConfig(
+            name=name,
+            storage_path=str(storage),
+            failure_config=tune.FailureConfig(max_failures=retries),
+            callbacks=[_progress_callback(tune, runs, description)],
+            verbose=0,  # with RAY_AIR_NEW_OUTPUT=0: silent
+        )
+        tuner = tune.Tuner(trainable, param_space=param_space, tune_config=config,
+                           run_config=run_config)  # fmt: skip
+    with _StopRequest() as stop, _quiet_tune():
+        grid = tuner.fit()
+    release_stale_markers(runs)
+    return _outcome(runs, before, grid, retries, stop.signal_number)
