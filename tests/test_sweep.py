@@ -253,7 +253,7 @@ def test_relaunch_resumes_skips_finished_and_reports_failures(interrupted_sweep:
     (trial,) = experiment.glob("*Pendulum-v1_seed0*/result.json")  # Tune's record of seed 0
     reports = [json.loads(line) for line in trial.open()]
     evaluations = [line.split(",") for line in (first / EVALUATIONS_FILE).open()]
-    assert [(report["step"], report[METRIC]) for report in reports[:-1]] == [
+    assert [(report["step"], report[METRIC]) for report in reports] == [
         (int(step), float(mean)) for step, mean, _ in evaluations
     ]
     summary = json.loads((first / SUMMARY_FILE).read_text())

@@ -92,9 +92,10 @@ def sweep_command(args: argparse.Namespace) -> int:
     table, plots = write_report(directory, args.recipe, read_manifest(directory), study_figure)
     print(table)
     print(f"wrote {directory / TABLE_FILE}" + "".join(f", {path}" for path in plots))
+    stopped = f", {len(outcome.stopped)} ended early for Tune" if outcome.stopped else ""
     print(f"{len(outcome.completed)} completed, {len(outcome.skipped)} already finished, "
           f"{len(outcome.failed)} failed, {len(outcome.interrupted)} left to resume, "
-          f"{len(outcome.in_use)} in use by another process")  # fmt: skip
+          f"{len(outcome.in_use)} in use by another process{stopped}")  # fmt: skip
     for run_dir, error in outcome.failed.items():
         print(f"failed: {run_dir}: {error}", file=sys.stderr)
     if outcome.signal_number is not None:

@@ -71,8 +71,11 @@ def run_trial(spec: dict[str, Any]) -> None:
     untouched, when another process holds it). A finished run reports its summary and
     returns. Otherwise it resumes from the checkpoint when there is one, or starts
     afresh in an emptied directory, reporting each evaluation (``step``, ``return_mean``,
-    ``return_std``) and at the end ``final_score``. A ``sweep_running.json`` marker is
-    held while it trains. A run that ends other than ``completed`` raises.
+    ``return_std``); the one at ``total_steps`` is reported once ``summary.json`` is
+    written, with ``final_score``, so that a scheduler stopping the trial there (a
+    ``SystemExit`` out of ``tune.report``) leaves a finished run. A
+    ``sweep_running.json`` marker is held while it trains. A run that ends other than
+    ``completed`` raises.
     """
     from ray import tune
 
@@ -82,8 +85,9 @@ def run_trial(spec: dict[str, Any]) -> None:
         if not skipped:
             _train_run(directory, spec["run"]["config"], tune.report)
         summary = json.loads((directory / SUMMARY_FILE).read_text())
-        tune.report({"step": summary["env_steps"], "final_score": summary["final_score"],
-                     "skipped": skipped})  # fmt: skip
+        _, mean, std = summary["last_evaluation"] or (None, None, None)
+        tune.report({"step": summary["env_steps"], METRIC: mean, "return_std": std,
+                     "final_score": summary["final_score"], "skipped": skipped})  # fmt: skip
 
 
 def _train_run(directory: Path, config: dict[str, Any], report: Any) -> None:
@@ -99,8 +103,11 @@ def _train_run(directory: Path, config: dict[str, Any], report: Any) -> None:
     marker = directory / RUNNING_FILE
     write_json(marker, {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()})
 
+    total_steps = config_from_dict(config).total_steps
+
     def on_evaluation(step: int, mean: float, std: float) -> None:
-        report({"step": step, METRIC: mean, "return_std": std})
+        if step < total_steps:  # the last one comes with the summary, once it is written
+            report({"step": step, METRIC: mean, "return_std": std})
 
     try:
         if resumed:
@@ -249,7 +256,7 @@ def _progress_callback(tune: Any, runs: Sequence[SweepRun], description: str) ->
                 self.bar.update(1)
 
         def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
-            self.bar.write(f"failed after {trial.num_failures} attempts: "
+            self.bar.write(f"gave up after {trial.num_failures} attempts: "
                            f"{trial.config['run']['run_dir']}")  # fmt: skip
 
         def on_experiment_end(self, trials: list, **info: Any) -> None:
@@ -258,14 +265,14 @@ def _progress_callback(tune: Any, runs: Sequence[SweepRun], description: str) ->
     return Progress()
 
 
-def release_stale_markers(runs: Sequence[SweepRun]) -> None:
-    """Remove the ``sweep_running.json`` that stopped trials left, once their runs are free.
+def release_stale_markers(run_dirs: Sequence[Path]) -> None:
+    """Remove the ``sweep_running.json`` that ended trials left, once their runs are free.
 
     Tune stops the trials of an interrupted experiment by ending their workers, which
-    release the run directories' locks as they exit; this waits up to
-    ``STALE_LOCK_WAIT_S`` for that, and leaves the marker of a run still held.
+    release the run directories' locks as they exit (a crashed worker too); this waits
+    up to ``STALE_LOCK_WAIT_S`` for that, and leaves the marker of a run still held.
     """
-    stale = [run.run_dir for run in runs if (run.run_dir / RUNNING_FILE).is_file()]
+    stale = [path for path in run_dirs if (path / RUNNING_FILE).is_file()]
     deadline = time.monotonic() + STALE_LOCK_WAIT_S
     while stale:
         try:
@@ -375,5 +382,6 @@ def run_sweep(
                            run_config=run_config)  # fmt: skip
     with _StopRequest() as stop, _quiet_tune():
         grid = tuner.fit()
-    release_stale_markers(runs)
-    return _outcome(runs, before, grid, retries, stop.signal_number)
+    outcome = _outcome(runs, before, grid, retries, stop.signal_number)
+    release_stale_markers([*outcome.interrupted, *outcome.stopped, *outcome.failed])
+    return outcome
