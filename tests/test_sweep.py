@@ -17,7 +17,7 @@ import pytest
 from tqc_rl.cli import main
 from tqc_rl.sweep.plan import expand_sweep, parse_grid, write_manifest
 from tqc_rl.sweep.results import ERROR_FILE, RunState, read_manifest, run_state, write_report
-from tqc_rl.sweep.runner import METRIC, TUNE_DIR
+from tqc_rl.sweep.runner import METRIC, TUNE_DIR, _StopRequest, experiment_name
 from tqc_rl.train.checkpoint import load_checkpoint
 from tqc_rl.train.config import apply_overrides, config_to_dict, parse_seeds
 from tqc_rl.train.recipes import RECIPES, Recipe, get_recipe
@@ -185,6 +185,42 @@ def test_without_ray_says_how_to_install(
     assert main(["sweep", "quick", "--results", str(tmp_path)]) == 2
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and 'pip install "tqc-rl[ray]"' in error
+
+
+def install_tune_like_handler(caught: list[int]) -> None:
+    """What Tune's fit() does: a SIGINT handler that records and restores the previous one."""
+    previous = signal.getsignal(signal.SIGINT)
+
+    def handler(signum: int, frame: object) -> None:
+        caught.append(signum)
+        signal.signal(signal.SIGINT, previous)
+
+    signal.signal(signal.SIGINT, handler)
+
+
+@pytest.mark.parametrize("first", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_reaches_tune_as_sigint_and_a_second_one_aborts(first: int) -> None:
+    caught: list[int] = []
+    with _StopRequest() as stop:
+        install_tune_like_handler(caught)
+        os.kill(os.getpid(), first)
+        assert caught == [signal.SIGINT]
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), first)
+    assert stop.signal_number == first
+    with _StopRequest() as stop:
+        install_tune_like_handler(caught)  # a run that no signal stopped
+    assert stop.signal_number is None and caught == [signal.SIGINT]
+
+
+def test_experiment_name_follows_the_runs_and_settings(tmp_path: Path) -> None:
+    runs = expand_sweep("quick", ["loss.kappa=[1|2]"], tmp_path, seeds=[0])
+    settings = {"cpus": 1, "retries": 1}
+    name = experiment_name(runs, settings)
+    assert name == experiment_name(expand_sweep("quick", ["loss.kappa=[1|2]"], tmp_path, seeds=[0]),
+                                   dict(settings))  # fmt: skip
+    assert name != experiment_name(runs[:1], settings)
+    assert name != experiment_name(runs, {**settings, "retries": 2})
 
 
 @pytest.fixture(scope="module")
