@@ -32,7 +32,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from tensordict import TensorDictBase
 from test_train_resume import TINY, TOTAL, compare_with_straight, tiny_config
+from torchrl.collectors import Collector
 
 from tqc_rl.cli import EXIT_RUN_IN_USE, EXIT_WRITE_FAILED, main
 from tqc_rl.sweep.runner import execute_run
@@ -45,7 +47,7 @@ from tqc_rl.train.checkpoint import (
     save_checkpoint,
 )
 from tqc_rl.train.config import config_to_dict
-from tqc_rl.train.env import TransitionStream
+from tqc_rl.train.env import make_collector
 from tqc_rl.train.loop import NonFiniteTransitionError, resume, train
 from tqc_rl.train.rundir import (
     CHECKPOINT_FILE,
@@ -269,33 +271,32 @@ def test_a_really_full_disk_gives_one_line_and_the_run_resumes(
 
 
 # --------------------------------------------------- 3. a poisoned simulator state
-def poisoned_stream(key: str, at: int) -> type[TransitionStream]:
-    """A stream whose ``at``-th step returns NaN in ``("next", key)``."""
+class PoisonedCollector:
+    """``make_collector`` whose collector's ``at``-th batch has NaN in ``("next", key)``."""
 
-    class Poisoned(TransitionStream):
-        calls = 0
+    def __init__(self, key: str, at: int) -> None:
+        self.key, self.at, self.calls = key, at, 0
 
-        def step(self, action: torch.Tensor):
-            transition = super().step(action)
-            Poisoned.calls += 1
-            if Poisoned.calls == at:
-                transition["next", key][..., 0] = float("nan")
-            return transition
+    def __call__(self, *args, **kwargs) -> Collector:
+        return make_collector(*args, post_collect_hook=self.poison, **kwargs)
 
-    return Poisoned
+    def poison(self, batch: TensorDictBase) -> None:
+        self.calls += 1
+        if self.calls == self.at:
+            batch["next", self.key][..., 0] = float("nan")
 
 
 @pytest.mark.parametrize("key", ["observation", "reward"])
 def test_non_finite_env_output_stops_before_the_buffer(
     key: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
 ) -> None:
-    monkeypatch.setattr(loop, "TransitionStream", poisoned_stream(key, at=150))
+    monkeypatch.setattr(loop, "make_collector", PoisonedCollector(key, at=150))
     with pytest.raises(NonFiniteTransitionError, match=rf"non-finite {key} from Hopper-v5 at "
                        r"env step 150; stopped before storing it, .*\(env step 100\)"):  # fmt: skip
         train(tiny_config(tmp_path), run_dir=tmp_path / "run")
     state = load_checkpoint(tmp_path / "run" / CHECKPOINT_FILE)
     assert state["step"] == 100
-    monkeypatch.setattr(loop, "TransitionStream", poisoned_stream(key, at=150))
+    monkeypatch.setattr(loop, "make_collector", PoisonedCollector(key, at=150))
     monkeypatch.setattr(loop, "new_run_dir", lambda config: Path(tmp_path / "cli"))
     assert main(["train", "quick", *TINY, f"logging.root={tmp_path}"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
@@ -305,10 +306,11 @@ def test_non_finite_env_output_stops_before_the_buffer(
 def test_non_finite_env_output_can_reset_the_episode(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(loop, "TransitionStream", poisoned_stream("reward", at=150))
+    poisoned = PoisonedCollector("reward", at=150)
+    monkeypatch.setattr(loop, "make_collector", poisoned)
     result = train(tiny_config(tmp_path, "env.non_finite=reset"), run_dir=tmp_path / "run")
     assert result.status == "completed" and result.step == 300
-    assert loop.TransitionStream.calls == 301  # the poisoned step is not counted
+    assert poisoned.calls == 301  # the poisoned step is not counted
     assert json.loads((tmp_path / "run" / SUMMARY_FILE).read_text())["non_finite_resets"] == 1
     state = load_checkpoint(tmp_path / "run" / CHECKPOINT_FILE)
     stored = state["replay_buffer"]["_storage"]["_storage"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -17,6 +18,7 @@ from tqc_rl.train.checkpoint import (
     CheckpointError,
     file_digest,
     load_checkpoint,
+    save_checkpoint,
     write_checksums,
 )
 from tqc_rl.train.config import apply_overrides
@@ -207,3 +209,35 @@ def test_nan_loss_stops_naming_step_and_metric(nan_algorithm, tmp_path: Path, ca
     assert main(argv) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "last good checkpoint" in err[0] and "(env step 100)" in err[0]
+
+
+def test_on_evaluation_is_called_after_each_evaluation_is_recorded(tmp_path: Path) -> None:
+    run_dir, seen = tmp_path / "run", []
+
+    def report(step: int, mean: float, std: float) -> None:
+        last_row = (run_dir / EVALUATIONS_FILE).read_text().splitlines()[-1]
+        assert last_row == f"{step},{mean!r},{std!r}"
+        seen.append((step, mean, std))
+
+    train(tiny_config(tmp_path, "total_steps=130"), run_dir=run_dir, on_evaluation=report)
+    assert [step for step, _, _ in seen] == [100]
+    resume(run_dir, [f"total_steps={TOTAL}"], on_evaluation=report)
+    recorded = load_checkpoint(run_dir / CHECKPOINT_FILE)["evaluations"]
+    assert [list(item) for item in seen] == recorded and len(recorded) == 3
+
+
+def test_checkpoint_of_the_loop_before_the_collector_is_refused_on_resume(
+    straight_run: Path, tmp_path: Path, capsys
+) -> None:
+    run_dir = Path(shutil.copytree(straight_run, tmp_path / "run"))
+    checkpoint = run_dir / CHECKPOINT_FILE
+    state = load_checkpoint(checkpoint)
+    episode = {"current": {"observation": torch.zeros(11)}, "episode_rng": {},
+               "episode_actions": torch.zeros(0, 3)}  # fmt: skip
+    save_checkpoint(checkpoint, {**state, "stream": episode})
+    content = checkpoint.read_bytes()
+    assert main(["train", "--resume", str(run_dir), "total_steps=400"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "older tqc_rl" in err[0] and "not resumed" in err[0]
+    assert checkpoint.read_bytes() == content
+    assert main(["eval", str(run_dir), "--episodes", "1"]) == 0

@@ -1,4 +1,4 @@
-"""Environments and the exactly-resumable transition stream of the training loop.
+"""Environments, and the training loop's collector with its exact resume.
 
 Every environment acts in ``[-1, 1]`` per action dimension, as in the official TQC code
 (which wraps Gymnasium envs in ``RescaleAction(env, -1, 1)``): the policy samples, and the
@@ -15,7 +15,9 @@ import gymnasium
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
+from torchrl.collectors import Collector
 from torchrl.data import Bounded
 from torchrl.envs import (
     ActionScaling,
@@ -24,9 +26,10 @@ from torchrl.envs import (
     GymEnv,
     RewardSum,
     StepCounter,
+    Transform,
     TransformedEnv,
 )
-from torchrl.envs.utils import step_mdp
+from torchrl.envs.utils import ExplorationType, step_mdp
 
 # The leaves of a transition the replay buffer keeps (what TD-style losses read).
 TRANSITION_KEYS = (
@@ -142,63 +145,110 @@ def set_gym_rng_state(env: TransformedEnv, state: dict) -> None:
     env.base_env._env.unwrapped.np_random.bit_generator.state = state
 
 
-class TransitionStream:
-    """Steps one environment, resetting it at episode ends, and can resume exactly.
+class EpisodeReplay(Transform):
+    """Records the current episode so that a fresh environment can be rebuilt exactly.
 
-    This is what a TorchRL collector with ``frames_per_batch=1`` does
-    (``env.step`` + ``step_mdp`` + reset on ``done``), written out because a collector
-    cannot checkpoint the simulator. The checkpointed state is the carried tensordict,
-    the current episode's actions and the Gymnasium RNG state before that episode's
-    reset; :meth:`load_state_dict` restores the RNG, resets and replays the actions
-    (MuJoCo is deterministic), which rebuilds the simulator state bit for bit, derived
-    quantities and time-limit counter included, then checks it against the saved one.
-
-    Args:
-        env: an environment from :func:`make_env`.
+    TorchRL's :class:`~torchrl.collectors.Collector` cannot checkpoint a simulator; this
+    transform, appended to the env, makes the simulator part of the collector's
+    ``state_dict`` (as the module's extra state): the Gymnasium RNG state before the
+    current episode's reset, the episode's actions ``[T, A]`` as they reach this
+    transform, and the current observation entries. :meth:`set_extra_state` only stores
+    them; the next reset of the env restores the RNG, resets and replays the actions
+    through the transforms before this one (MuJoCo is deterministic), which rebuilds the
+    simulator bit for bit, derived quantities and time-limit counter included, returns
+    the replayed current tensordict as the reset's output and checks it against the
+    saved one. :func:`load_collector_state` does both steps for a collector.
     """
 
-    def __init__(self, env: TransformedEnv) -> None:
-        self.env = env
-        self._start_episode()
+    def __init__(self) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+        self._episode_rng: dict | None = None
+        self._episode_actions: list[Tensor] = []
+        self._current: TensorDictBase | None = None
+        self._pending: dict | None = None
 
-    def _start_episode(self) -> None:
-        self._episode_rng = gym_rng_state(self.env)
-        self._episode_actions: list[torch.Tensor] = []
-        self.current = self.env.reset()
+    def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase | None:
+        if self._pending is not None:
+            set_gym_rng_state(self.parent, self._pending["episode_rng"])
+        self._episode_rng = gym_rng_state(self.parent)
+        self._episode_actions = []
+        return tensordict
 
-    def restart(self) -> None:
-        """Abandon the current episode and reset the environment."""
-        self._start_episode()
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            parent = self.parent
+            for action in pending["episode_actions"]:
+                transition = parent.step(tensordict_reset.clone(False).set("action", action))
+                self._episode_actions.append(action)
+                tensordict_reset = step_mdp(transition)
+            saved = TensorDict(pending["current"], batch_size=tensordict_reset.batch_size)
+            if (saved != tensordict_reset.select(*saved.keys(True, True))).any():
+                raise ValueError(
+                    "the environment replayed from the checkpoint does not match the saved "
+                    "state (was the environment or its version changed?)"
+                )
+        self._current = tensordict_reset
+        return tensordict_reset
 
-    def step(self, action: torch.Tensor) -> TensorDictBase:
-        """Apply ``action`` ``[A]``; return the transition (with its ``"next"`` entry)."""
-        transition = self.env.step(self.current.clone(False).set("action", action))
-        self._episode_actions.append(action)
-        if transition["next", "done"].any():
-            self._start_episode()
-        else:
-            self.current = step_mdp(transition)
-        return transition
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self._episode_actions.append(tensordict["action"])
+        return tensordict
 
-    def state_dict(self) -> dict:
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        self._current = next_tensordict
+        return next_tensordict
+
+    def get_extra_state(self) -> dict:
         actions = self._episode_actions
-        action_shape = self.env.action_spec.shape
+        action_shape = self.parent.action_spec.shape
         return {
-            "current": self.current.to_dict(),
             "episode_rng": self._episode_rng,
             "episode_actions": torch.stack(actions) if actions else torch.empty(0, *action_shape),
+            "current": self._current.exclude(*self.parent.reward_keys).to_dict(),
         }
 
-    def load_state_dict(self, state: dict) -> None:
-        set_gym_rng_state(self.env, state["episode_rng"])
-        self._start_episode()
-        for action in state["episode_actions"]:
-            transition = self.env.step(self.current.clone(False).set("action", action))
-            self._episode_actions.append(action)
-            self.current = step_mdp(transition)
-        saved = TensorDict(state["current"], batch_size=[])
-        if (saved != self.current.select(*saved.keys(True, True))).any():
-            raise ValueError(
-                "the environment replayed from the checkpoint does not match the saved state "
-                "(was the environment or its version changed?)"
-            )
+    def set_extra_state(self, state: dict) -> None:
+        self._pending = state
+
+
+def make_collector(
+    env: TransformedEnv, policy: TensorDictModuleBase, random_steps: int, **kwargs: Any
+) -> Collector:
+    """A TorchRL :class:`~torchrl.collectors.Collector` of one transition per batch.
+
+    Appends :class:`EpisodeReplay` to ``env`` (an env from :func:`make_env`) so that the
+    collector's ``state_dict`` resumes exactly (:func:`load_collector_state`). Each batch
+    ``[1]`` is one step, with the uniform random actions of ``env.rand_action`` for the
+    first ``random_steps`` frames, then those ``policy`` writes to ``"action"`` (used as
+    it is: ``trust_policy``) under ``ExplorationType.RANDOM``; the env is reset at episode
+    ends. ``kwargs`` go to the collector (e.g. ``post_collect_hook``).
+    """
+    env.append_transform(EpisodeReplay())
+    return Collector(
+        env,
+        policy,
+        frames_per_batch=1,
+        total_frames=-1,
+        init_random_frames=random_steps,
+        exploration_type=ExplorationType.RANDOM,
+        use_buffers=False,
+        track_traj_ids=False,
+        trust_policy=True,
+        auto_register_policy_transforms=False,
+        **kwargs,
+    )
+
+
+def load_collector_state(collector: Collector, state: dict) -> None:
+    """Restore ``collector.state_dict()`` of a collector from :func:`make_collector`.
+
+    ``Collector.load_state_dict`` restores the frame counters and hands the episode to
+    :class:`EpisodeReplay`; the collector's ``reset`` then rebuilds the simulator and
+    makes the replayed observation the collector's current one. (Strict unless the
+    policy has no state: a policy that is not a module, such as ``None``'s random one.)
+    """
+    collector.load_state_dict(state, strict="policy_state_dict" in state)
+    collector.reset()

@@ -35,14 +35,29 @@ def evaluate_policy(
     return torch.stack(returns)
 
 
+class _CpuPolicy(TensorDictModuleBase):
+    """``policy`` (on ``device``) acting on CPU env data: it writes ``action`` on CPU.
+
+    ``policy`` is held outside the module tree, so that a collector's ``state_dict`` does
+    not copy its weights (the checkpoint holds them once).
+    """
+
+    def __init__(self, policy: TensorDictModuleBase, device: torch.device) -> None:
+        super().__init__()
+        self.in_keys, self.out_keys = policy.in_keys, ["action"]
+        self._wrapped, self.device = (policy,), device
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        out = self._wrapped[0](tensordict.select(*self.in_keys).to(self.device))
+        return tensordict.set("action", out["action"].cpu())
+
+
 def cpu_policy(
     policy: TensorDictModuleBase, device: torch.device
 ) -> Callable[[TensorDictBase], TensorDictBase]:
-    """Wrap ``policy`` (on ``device``) to act on CPU env data: it writes ``action`` on CPU."""
-    in_keys = policy.in_keys
+    """Wrap ``policy`` (on ``device``) to act on CPU env data: it writes ``action`` on CPU.
 
-    def act(tensordict: TensorDictBase) -> TensorDictBase:
-        out = policy(tensordict.select(*in_keys).to(device))
-        return tensordict.set("action", out["action"].cpu())
-
-    return act
+    A ``TensorDictModuleBase`` without parameters of its own: TorchRL rollouts and
+    collectors take it as a policy.
+    """
+    return _CpuPolicy(policy, device)
