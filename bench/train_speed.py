@@ -17,12 +17,13 @@ import json
 import statistics
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import gymnasium
 import torch
 from sb3_contrib import TQC
 
+from bench.update_speed import PAPER, Sizes
 from tqc_rl.train.config import apply_overrides
 from tqc_rl.train.loop import Trainer
 from tqc_rl.train.recipes import get_recipe
@@ -30,7 +31,8 @@ from tqc_rl.train.recipes import get_recipe
 LEARNING_STARTS = 256
 
 
-def make_ours(device: str, root: str) -> Callable[[int], None]:
+def make_ours(device: str, root: str, overrides: Sequence[str] = ()) -> Callable[[int], None]:
+    """tqc_rl's loop on the hopper recipe; ``overrides`` come last (e.g. ``optim.compile``)."""
     never = 10**9
     config = apply_overrides(
         get_recipe("hopper").build()[0],
@@ -40,6 +42,7 @@ def make_ours(device: str, root: str) -> Callable[[int], None]:
             f"checkpoint.interval={never}",
             "logging.progress_bar=false",
             f"logging.root={root}",
+            *overrides,
         ],
     )
     trainer = Trainer(config, f"{root}/ours")
@@ -50,23 +53,24 @@ def make_ours(device: str, root: str) -> Callable[[int], None]:
     return advance
 
 
-def make_sb3(device: str) -> Callable[[int], None]:
+def make_sb3(device: str, sizes: Sizes = PAPER) -> Callable[[int], None]:
+    """sb3-contrib's TQC with the hopper recipe's settings, networks and batch ``sizes``."""
     model = TQC(
         "MlpPolicy",
         gymnasium.make("Hopper-v5"),
         learning_rate=3e-4,
         buffer_size=1_000_000,
         learning_starts=LEARNING_STARTS,
-        batch_size=256,
+        batch_size=sizes.batch,
         tau=0.005,
         gamma=0.99,
         train_freq=1,
         gradient_steps=1,
         top_quantiles_to_drop_per_net=5,
         policy_kwargs={
-            "n_critics": 5,
-            "n_quantiles": 25,
-            "net_arch": {"pi": [256, 256], "qf": [512, 512, 512]},
+            "n_critics": sizes.n_critics,
+            "n_quantiles": sizes.n_quantiles,
+            "net_arch": {"pi": list(sizes.actor_cells), "qf": list(sizes.critic_cells)},
         },
         device=device,
         seed=0,

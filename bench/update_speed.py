@@ -24,14 +24,28 @@ import statistics
 import time
 import warnings
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from tensordict import TensorDict
 
-OBS_DIM, ACT_DIM, BATCH, BUFFER = 11, 3, 256, 20_000
-N_CRITICS, N_QUANTILES, DROP = 5, 25, 2
-CRITIC_CELLS, ACTOR_CELLS = (512, 512, 512), (256, 256)
+OBS_DIM, ACT_DIM, BUFFER = 11, 3, 20_000
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """Network and batch sizes of every contender (default: Table 5's)."""
+
+    n_critics: int = 5
+    n_quantiles: int = 25
+    drop: int = 2
+    critic_cells: tuple[int, ...] = (512, 512, 512)
+    actor_cells: tuple[int, ...] = (256, 256)
+    batch: int = 256
+
+
+PAPER = Sizes()
 
 
 def random_transitions(n: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -45,11 +59,13 @@ def random_transitions(n: int, seed: int = 0) -> dict[str, np.ndarray]:
     }
 
 
-def torchrl_buffer(data: dict[str, np.ndarray]):
+def torchrl_buffer(data: dict[str, np.ndarray], device: str = "cpu", batch: int = PAPER.batch):
+    """A TorchRL replay buffer holding ``data``, its storage on ``device``."""
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
     n = len(data["obs"])
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(n), batch_size=BATCH)
+    storage = LazyTensorStorage(n, device=torch.device(device))
+    buffer = TensorDictReplayBuffer(storage=storage, batch_size=batch)
     terminated = torch.as_tensor(data["terminated"])
     buffer.extend(
         TensorDict(
@@ -70,37 +86,44 @@ def torchrl_buffer(data: dict[str, np.ndarray]):
 
 
 def make_tqc_rl(
-    data, *, compile: bool, hidden_dtype: torch.dtype | None = None
+    data,
+    *,
+    compile: bool,
+    hidden_dtype: torch.dtype | None = None,
+    device: str = "cpu",
+    sizes: Sizes = PAPER,
 ) -> Callable[[], None]:
+    """tqc_rl's :class:`~tqc_rl.update.Updater` (on CUDA with ``compile``: CUDA graphs)."""
     from torchrl.data import Bounded
 
     from tqc_rl import TQCLoss, make_actor, make_critic
     from tqc_rl.update import Updater
 
-    spec = Bounded(-1.0, 1.0, (ACT_DIM,))
-    actor = make_actor(OBS_DIM, spec, num_cells=ACTOR_CELLS)
+    spec = Bounded(-1.0, 1.0, (ACT_DIM,), device=device)
+    actor = make_actor(OBS_DIM, spec, num_cells=sizes.actor_cells, device=device)
     critic = make_critic(
         OBS_DIM,
         ACT_DIM,
-        n_critics=N_CRITICS,
-        n_quantiles=N_QUANTILES,
-        num_cells=CRITIC_CELLS,
+        n_critics=sizes.n_critics,
+        n_quantiles=sizes.n_quantiles,
+        num_cells=sizes.critic_cells,
         hidden_dtype=hidden_dtype,
+        device=device,
     )
-    loss = TQCLoss(actor, critic, top_quantiles_to_drop_per_net=DROP)
+    loss = TQCLoss(actor, critic, top_quantiles_to_drop_per_net=sizes.drop)
     loss.make_value_estimator(gamma=0.99)
     updater = Updater(loss, compile=compile)
-    buffer = torchrl_buffer(data)
+    buffer = torchrl_buffer(data, device, sizes.batch)
     return lambda: updater.step(buffer.sample())
 
 
 def make_matmul_floor() -> Callable[[], None]:
     """The 12 big products of one exact update (see the module docstring), nothing else."""
-    width = CRITIC_CELLS[1]
+    width, n = PAPER.critic_cells[1], PAPER.n_critics
     generator = torch.Generator().manual_seed(0)
-    x = torch.randn(N_CRITICS, BATCH, width, generator=generator)
-    weight = torch.randn(N_CRITICS, width, width, generator=generator)
-    bias = torch.randn(N_CRITICS, 1, width, generator=generator)
+    x = torch.randn(n, PAPER.batch, width, generator=generator)
+    weight = torch.randn(n, width, width, generator=generator)
+    bias = torch.randn(n, 1, width, generator=generator)
 
     def step() -> None:
         for _ in range(6):  # forward: 2 layers x (batch, next batch, actor's actions)
@@ -113,21 +136,30 @@ def make_matmul_floor() -> Callable[[], None]:
     return step
 
 
-def make_torchrl(data) -> Callable[[], None]:
-    """torchrl.objectives.TQCLoss used as its docstring shows (eager, vmapped critics)."""
+def make_torchrl(
+    data, *, compile: bool = False, device: str = "cpu", sizes: Sizes = PAPER
+) -> Callable[[], None]:
+    """torchrl.objectives.TQCLoss used as its docstring shows (vmapped critics).
+
+    ``compile``: the update (loss, backward, Adam, target update) through
+    ``compile_with_warmup`` as torchrl's sota ``tqc.py`` runs it without ``CudaGraphModule``
+    (mode ``"reduce-overhead"`` on CUDA, ``"default"`` elsewhere).
+    """
     from tensordict.nn import NormalParamExtractor, TensorDictModule
     from torch import nn
+    from torchrl._utils import compile_with_warmup
     from torchrl.data import Bounded
     from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
     from torchrl.objectives import SoftUpdate, TQCLoss
 
-    spec = Bounded(-1.0, 1.0, (ACT_DIM,))
+    spec = Bounded(-1.0, 1.0, (ACT_DIM,), device=device)
     actor_net = nn.Sequential(
         MLP(
             in_features=OBS_DIM,
             out_features=2 * ACT_DIM,
-            num_cells=list(ACTOR_CELLS),
+            num_cells=list(sizes.actor_cells),
             activation_class=nn.ReLU,
+            device=device,
         ),
         NormalParamExtractor(),
     )
@@ -140,30 +172,49 @@ def make_torchrl(data) -> Callable[[], None]:
     critic = ValueOperator(
         MLP(
             in_features=OBS_DIM + ACT_DIM,
-            out_features=N_QUANTILES,
-            num_cells=list(CRITIC_CELLS),
+            out_features=sizes.n_quantiles,
+            num_cells=list(sizes.critic_cells),
             activation_class=nn.ReLU,
+            device=device,
         ),
         in_keys=["observation", "action"],
     )
-    loss = TQCLoss(actor, critic, num_qvalue_nets=N_CRITICS, top_quantiles_to_drop_per_net=DROP)
+    loss = TQCLoss(
+        actor,
+        critic,
+        num_qvalue_nets=sizes.n_critics,
+        top_quantiles_to_drop_per_net=sizes.drop,
+    )
     loss.make_value_estimator(gamma=0.99)
     target_updater = SoftUpdate(loss, tau=0.005)
     optimizer = torch.optim.Adam(loss.parameters(), lr=3e-4)
-    buffer = torchrl_buffer(data)
+    buffer = torchrl_buffer(data, device, sizes.batch)
 
-    def step() -> None:
-        out = loss(buffer.sample())
+    def update(batch: TensorDict) -> TensorDict:
+        out = loss(batch)
         total = out["loss_qvalue"] + out["loss_actor"] + out["loss_alpha"]
-        optimizer.zero_grad()
         total.backward()
         optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
         target_updater.step()
+        return out.detach()
+
+    if not compile:
+        return lambda: update(buffer.sample())
+    cuda = torch.device(device).type == "cuda"
+    compiled = compile_with_warmup(update, mode="reduce-overhead" if cuda else "default")
+
+    def step() -> None:
+        if cuda:
+            torch.compiler.cudagraph_mark_step_begin()
+        compiled(buffer.sample()).clone()
 
     return step
 
 
-def make_sb3_contrib(data, updates: int) -> Callable[[], None]:
+def make_sb3_contrib(
+    data, updates: int, device: str = "cpu", sizes: Sizes = PAPER
+) -> Callable[[], None]:
     """sb3-contrib TQC: ``model.train`` on a replay buffer filled with the same data."""
     import gymnasium as gym
     from sb3_contrib import TQC
@@ -175,16 +226,16 @@ def make_sb3_contrib(data, updates: int) -> Callable[[], None]:
         env,
         learning_rate=3e-4,
         buffer_size=len(data["obs"]),
-        batch_size=BATCH,
+        batch_size=sizes.batch,
         tau=0.005,
         gamma=0.99,
-        top_quantiles_to_drop_per_net=DROP,
+        top_quantiles_to_drop_per_net=sizes.drop,
         policy_kwargs={
-            "n_critics": N_CRITICS,
-            "n_quantiles": N_QUANTILES,
-            "net_arch": {"pi": list(ACTOR_CELLS), "qf": list(CRITIC_CELLS)},
+            "n_critics": sizes.n_critics,
+            "n_quantiles": sizes.n_quantiles,
+            "net_arch": {"pi": list(sizes.actor_cells), "qf": list(sizes.critic_cells)},
         },
-        device="cpu",
+        device=device,
         seed=0,
     )
     model.set_logger(configure(folder=None, format_strings=[]))
@@ -196,7 +247,7 @@ def make_sb3_contrib(data, updates: int) -> Callable[[], None]:
     buffer.dones[:, 0] = data["terminated"][:, 0]
     buffer.full, buffer.pos = True, 0
     assert buffer.size() == n
-    return lambda: model.train(gradient_steps=updates, batch_size=BATCH)
+    return lambda: model.train(gradient_steps=updates, batch_size=sizes.batch)
 
 
 def main(argv: list[str] | None = None) -> None:

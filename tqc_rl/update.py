@@ -3,8 +3,11 @@ and TD3's delayed variant."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import CudaGraphModule
 from torchrl.objectives import LossModule, SoftUpdate
 
 from tqc_rl.objectives.td3 import QuantileTD3Loss
@@ -13,6 +16,20 @@ from tqc_rl.objectives.td3 import QuantileTD3Loss
 def _trainable(params: TensorDictBase) -> list[torch.Tensor]:
     """The leaves of a parameter TensorDict that require grad (buffers excluded)."""
     return [p for p in params.values(True, True) if p.requires_grad]
+
+
+CUDAGRAPH_WARMUP = 3  # eager-stream calls before the capture (compilation included)
+
+
+def configure_tf32(device: torch.device | str, enabled: bool) -> None:
+    """Let CUDA fp32 matmuls use TF32 (``enabled``) or not; a no-op off CUDA.
+
+    Process-wide (``torch.set_float32_matmul_precision``: ``"high"`` or ``"highest"``).
+    TF32 rounds the matmul inputs to a 10-bit mantissa and accumulates in fp32;
+    docs/training.md gives its measured effect on the critic's atoms.
+    """
+    if torch.device(device).type == "cuda":
+        torch.set_float32_matmul_precision("high" if enabled else "highest")
 
 
 class Updater:
@@ -24,6 +41,12 @@ class Updater:
     one as the official code does. Adam (``fused`` on CPU and CUDA) with one learning rate
     per group: actor, critics, alpha.
 
+    The update (loss, backward, Adam step, target update) is one function, ``_update``,
+    run eagerly, through ``torch.compile`` (``compile``) and, on CUDA, captured once as a
+    CUDA graph and replayed (``cudagraphs``: :class:`tensordict.nn.CudaGraphModule` over
+    the compiled function, as TorchRL's sota scripts do; Adam is then ``capturable`` so its
+    step counts stay on the device). Nothing in it reads a value back to the host.
+
     Args:
         loss: a loss with ``actor_network_params`` and ``qvalue_network_params`` (e.g.
             :class:`tqc_rl.TQCLoss`).
@@ -31,10 +54,14 @@ class Updater:
     Keyword Args:
         actor_lr, critic_lr, alpha_lr: Adam learning rates (Table 5: 3e-4).
         tau: soft target update rate (Table 5: 0.005).
-        compile: run the loss's forward and backward through ``torch.compile`` (the fast
-            path: it fuses the elementwise work around the matmuls; the first updates pay
-            the compilation; docs/training.md has the measured speed-up). The numbers match
-            the eager path up to floating-point reassociation.
+        compile: run the whole update through ``torch.compile`` (mode ``"default"``; the
+            first update pays the compilation; docs/training.md has the measured
+            speed-up). The numbers match the eager path up to floating-point
+            reassociation.
+        cudagraphs: capture the update as a CUDA graph after :data:`CUDAGRAPH_WARMUP`
+            calls. ``None`` (default): on when ``compile`` is and the loss is on CUDA.
+            ``True`` needs the loss on a CUDA device. Every batch must then have the
+            captured keys and shapes.
     """
 
     def __init__(
@@ -46,6 +73,7 @@ class Updater:
         alpha_lr: float = 3e-4,
         tau: float = 0.005,
         compile: bool = False,
+        cudagraphs: bool | None = None,
     ) -> None:
         for name, value in (("actor_lr", actor_lr), ("critic_lr", critic_lr),
                             ("alpha_lr", alpha_lr)):  # fmt: skip
@@ -54,7 +82,6 @@ class Updater:
         if not 0.0 < tau <= 1.0:
             raise ValueError(f"tau must be in (0, 1], got {tau}")
         self.loss = loss
-        self._forward = torch.compile(loss) if compile else loss
         groups = [
             {"params": _trainable(loss.actor_network_params), "lr": actor_lr},
             {"params": _trainable(loss.qvalue_network_params), "lr": critic_lr},
@@ -62,14 +89,28 @@ class Updater:
         log_alpha = getattr(loss, "log_alpha", None)
         if isinstance(log_alpha, torch.nn.Parameter):
             groups.append({"params": [log_alpha], "lr": alpha_lr})
-        device = groups[0]["params"][0].device
-        fused = device.type in ("cpu", "cuda")
-        self.optimizer = torch.optim.Adam(groups, fused=fused)
+        self.device = groups[0]["params"][0].device
+        if cudagraphs is None:
+            cudagraphs = compile and self.device.type == "cuda"
+        if cudagraphs and self.device.type != "cuda":
+            raise ValueError(f"cudagraphs needs the loss on a CUDA device, it is on "
+                             f"{self.device}")  # fmt: skip
+        self.cudagraphs = cudagraphs
+        fused = self.device.type in ("cpu", "cuda")
+        self.optimizer = torch.optim.Adam(groups, fused=fused, capturable=cudagraphs)
         self.target_updater = SoftUpdate(loss, tau=tau) if loss.delay_qvalue else None
+        self._compiled = torch.compile(self._update) if compile else self._update
+        self._run = self._capture()
 
-    def step(self, batch: TensorDictBase) -> TensorDict:
-        """Apply one update on ``batch``; return the loss outputs, detached."""
-        out = self._forward(batch)
+    def _capture(self) -> Callable[[TensorDictBase], TensorDict]:
+        """The function :meth:`step` calls: a fresh CUDA graph wrapper, or the update."""
+        if not self.cudagraphs:
+            return self._compiled
+        return CudaGraphModule(self._compiled, in_keys=[], out_keys=[], warmup=CUDAGRAPH_WARMUP)
+
+    def _update(self, batch: TensorDictBase) -> TensorDict:
+        """The update itself: loss, backward, Adam step, target update; detached outputs."""
+        out = self.loss(batch)
         total = sum(value for key, value in out.items() if key.startswith("loss_"))
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
@@ -78,12 +119,22 @@ class Updater:
             self.target_updater.step()
         return out.detach()
 
+    def step(self, batch: TensorDictBase) -> TensorDict:
+        """Apply one update on ``batch``; return the loss outputs, detached.
+
+        Asynchronous on CUDA: the call returns once the work is queued, so the caller may
+        step the environment on the CPU meanwhile.
+        """
+        return self._run(batch)
+
     def state_dict(self) -> dict:
         return {"loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
+        """Load ``state``; a captured CUDA graph is dropped (Adam's state tensors are new)."""
         self.loss.load_state_dict(state["loss"])
         self.optimizer.load_state_dict(state["optimizer"])
+        self._run = self._capture()
 
 
 class TD3Updater(Updater):

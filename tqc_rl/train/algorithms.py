@@ -17,7 +17,7 @@ from torchrl.data import TensorSpec
 from tqc_rl.modules import make_actor, make_collection_policy, make_critic, make_deterministic_actor
 from tqc_rl.objectives import EnsembleSACLoss, QuantileTD3Loss, TQCLoss
 from tqc_rl.train.config import ALGORITHMS, CRITIC_HIDDEN_DTYPES, TrainConfig
-from tqc_rl.update import TD3Updater, Updater
+from tqc_rl.update import TD3Updater, Updater, configure_tf32
 
 TD3_POLICY_DELAY = 2  # critic steps per actor and target step (Fujimoto et al.)
 
@@ -55,7 +55,8 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
       the delayed :class:`~tqc_rl.objectives.TD3Updater`; the policy adds Gaussian noise.
 
     Every size and constant comes from the config (``validate_config`` checks that they fit
-    together); the others are Adam and SoftUpdate with ``optim.*``.
+    together); the others are Adam and SoftUpdate with ``optim.*`` (``optim.tf32`` sets the
+    process's CUDA matmul precision).
     """
     if config.algorithm not in ALGORITHMS:
         raise ValueError(
@@ -63,6 +64,7 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
         )
     device = torch.device(config.device)
     nets, loss_config, optim = config.networks, config.loss, config.optim
+    configure_tf32(device, optim.tf32)
     make = make_deterministic_actor if config.algorithm == "td3" else make_actor
     actor = make(
         specs.observation_dim, specs.action_spec, num_cells=nets.actor_cells, device=device

@@ -85,6 +85,9 @@ class OptimConfig:
     # torch.compile the update (tqc_rl.update.Updater's fast path, compiled at the first
     # update); its measured speed-up is in docs/training.md.
     compile: bool = False
+    # TF32 fp32 matmuls when device is cuda (tqc_rl.update.configure_tf32; no effect on
+    # CPU); its effect on the atoms is in docs/training.md.
+    tf32: bool = True
 
 
 @dataclass
