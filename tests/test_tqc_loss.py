@@ -41,10 +41,10 @@ def make_batch(batch: int = 16, seed: int = 0, terminated=None, truncated=None) 
     )
 
 
-def make_loss(**kwargs) -> TQCLoss:
+def make_loss(device: str = "cpu", **kwargs) -> TQCLoss:
     torch.manual_seed(0)
-    actor = make_actor(OBS, SPEC, num_cells=(16,))
-    critic = make_critic(OBS, ACT, n_critics=N, n_quantiles=M, num_cells=(16, 16))
+    actor = make_actor(OBS, SPEC.to(device), num_cells=(16,), device=device)
+    critic = make_critic(OBS, ACT, n_critics=N, n_quantiles=M, num_cells=(16, 16), device=device)
     kwargs.setdefault("top_quantiles_to_drop_per_net", D)
     loss = TQCLoss(actor, critic, **kwargs)
     loss.make_value_estimator(gamma=0.9)
@@ -275,19 +275,3 @@ def test_bad_input_is_named():
     batch["next", "reward"] = torch.zeros(4, 2)
     with pytest.raises(ValueError, match=r"reward must have shape \(4,\) or \(4, 1\).*\(4, 2\)"):
         loss(batch)
-
-
-@torch._inductor.config.patch(fallback_random=True)  # compiled code draws eager's numbers
-def test_compiled_updater_matches_eager():
-    eager, compiled = make_loss(), make_loss()
-    eager_updater, compiled_updater = Updater(eager), Updater(compiled, compile=True)
-    for step in range(3):
-        batch = make_batch(seed=step)
-        torch.manual_seed(step)
-        expected = eager_updater.step(batch.clone())
-        torch.manual_seed(step)
-        actual = compiled_updater.step(batch.clone())
-        torch.testing.assert_close(actual["loss_qvalue"], expected["loss_qvalue"])
-        torch.testing.assert_close(actual["loss_actor"], expected["loss_actor"])
-    for key, value in eager.qvalue_network_params.items(True, True):
-        torch.testing.assert_close(compiled.qvalue_network_params[key], value, rtol=1e-5, atol=1e-6)

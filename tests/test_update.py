@@ -1,0 +1,114 @@
+"""The updaters' fast path: the compiled whole update equals the eager one; device checks."""
+
+import re
+from pathlib import Path
+
+import pytest
+import torch
+from test_tqc_loss import make_batch, make_loss
+
+from tqc_rl.cli import main
+from tqc_rl.update import Updater, configure_tf32
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def state(updater: Updater) -> dict[str, torch.Tensor]:
+    """Every parameter, target parameter and Adam moment of an updater, by name."""
+    tensors = {f"loss.{key}": value for key, value in updater.loss.state_dict().items()}
+    for index, moments in updater.optimizer.state_dict()["state"].items():
+        for key, value in moments.items():
+            tensors[f"adam.{index}.{key}"] = torch.as_tensor(value)
+    return tensors
+
+
+@pytest.mark.xdist_group("compile")
+@torch._inductor.config.patch(fallback_random=True)  # compiled code draws eager's numbers
+def test_compiled_update_matches_eager_for_several_updates() -> None:
+    eager, compiled = Updater(make_loss()), Updater(make_loss(), compile=True)
+    assert not compiled.cudagraphs  # CPU: compiled, not captured
+    for step in range(5):
+        batch = make_batch(seed=step)
+        torch.manual_seed(step)
+        expected = eager.step(batch.clone())
+        torch.manual_seed(step)
+        actual = compiled.step(batch.clone())
+        assert set(actual.keys()) == set(expected.keys())
+        for key in ("loss_qvalue", "loss_actor", "loss_alpha"):
+            torch.testing.assert_close(actual[key], expected[key], rtol=1e-5, atol=1e-6)
+    expected, actual = state(eager), state(compiled)
+    assert actual.keys() == expected.keys()
+    for key, value in expected.items():
+        torch.testing.assert_close(actual[key], value, rtol=1e-5, atol=1e-6, msg=key)
+    initial = state(Updater(make_loss()))
+    assert not all(torch.equal(initial[key], expected[key]) for key in initial)  # they moved
+
+
+def test_cudagraphs_need_a_cuda_loss() -> None:
+    with pytest.raises(
+        ValueError, match="cudagraphs needs the loss on a CUDA device, it is on cpu"
+    ):
+        Updater(make_loss(), compile=True, cudagraphs=True)
+    updater = Updater(make_loss(), compile=True)
+    assert updater.cudagraphs is False
+    assert not any(group["capturable"] for group in updater.optimizer.param_groups)
+
+
+def test_tf32_is_left_alone_off_cuda() -> None:
+    before = torch.get_float32_matmul_precision()
+    configure_tf32("cpu", True)
+    assert torch.get_float32_matmul_precision() == before
+
+
+def test_library_code_names_no_device() -> None:
+    """Device-agnostic: no ``.cuda()`` and no literal CUDA device in the library."""
+    pattern = re.compile(r"\.cuda\(|[\"']cuda:\d")
+    offenders = [str(path.relative_to(ROOT)) for path in (ROOT / "tqc_rl").rglob("*.py")
+                 if pattern.search(path.read_text())]  # fmt: skip
+    assert not offenders
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_cli_refuses_cuda_without_cuda_in_one_line(tmp_path, capsys) -> None:
+    code = main(["train", "quick", "device=cuda", f"logging.root={tmp_path / 'runs'}"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and "CUDA is not available" in err, err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_tf32_override_is_a_boolean() -> None:
+    from tqc_rl.train.config import TrainConfig, apply_overrides
+
+    assert apply_overrides(TrainConfig(), ["optim.tf32=false"]).optim.tf32 is False
+    assert TrainConfig().optim.tf32 is True
+    with pytest.raises(ValueError, match="optim.tf32: expected a boolean"):
+        apply_overrides(TrainConfig(), ["optim.tf32=maybe"])
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@torch._inductor.config.patch(fallback_random=True)
+def test_cuda_graph_update_matches_eager_on_cuda() -> None:
+    """On CUDA: the captured update replays the eager one (TF32 off, same random draws:
+    a replay reads the generator's seed and offset, so seeding before each call aligns
+    them)."""
+    previous = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision("highest")
+    try:
+        eager = Updater(make_loss("cuda"))
+        graphed = Updater(make_loss("cuda"), compile=True)
+        assert graphed.cudagraphs
+        assert all(group["capturable"] for group in graphed.optimizer.param_groups)
+        for step in range(8):  # past the warm-up: the last ones are replays
+            batch = make_batch(seed=step).to("cuda")
+            torch.manual_seed(step)
+            expected = eager.step(batch.clone())
+            torch.manual_seed(step)
+            actual = graphed.step(batch.clone())
+            for key in ("loss_qvalue", "loss_alpha"):
+                torch.testing.assert_close(actual[key], expected[key], rtol=1e-3, atol=1e-4)
+        for key, value in state(eager).items():
+            if key.startswith("loss."):
+                torch.testing.assert_close(state(graphed)[key], value, rtol=1e-3, atol=1e-4)
+    finally:
+        torch.set_float32_matmul_precision(previous)
