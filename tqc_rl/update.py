@@ -32,6 +32,14 @@ def configure_tf32(device: torch.device | str, enabled: bool) -> None:
         torch.set_float32_matmul_precision("high" if enabled else "highest")
 
 
+@torch.compiler.disable
+def _eager_target_step(target_updater: SoftUpdate) -> None:
+    """``target_updater.step()`` outside ``torch.compile``: dynamo would guard on every
+    parameter's identity (one recompilation per leaf); eager, it is a foreach ``lerp_`` per
+    parameter group, and a CUDA graph captures it all the same."""
+    target_updater.step()
+
+
 class Updater:
     """Owns the optimizers and target updater of a loss and applies one update per call.
 
@@ -116,7 +124,7 @@ class Updater:
         total.backward()
         self.optimizer.step()
         if self.target_updater is not None:
-            self.target_updater.step()
+            _eager_target_step(self.target_updater)
         return out.detach()
 
     def step(self, batch: TensorDictBase) -> TensorDict:
