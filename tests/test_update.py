@@ -8,7 +8,7 @@ import torch
 from test_tqc_loss import make_batch, make_loss
 
 from tqc_rl.cli import main
-from tqc_rl.update import Updater, configure_tf32
+from tqc_rl.update import CUDAGRAPH_WARMUP, Updater, configure_tf32
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -99,7 +99,7 @@ def test_cuda_graph_update_matches_eager_on_cuda() -> None:
         graphed = Updater(make_loss("cuda"), compile=True)
         assert graphed.cudagraphs
         assert all(group["capturable"] for group in graphed.optimizer.param_groups)
-        for step in range(8):  # past the warm-up: the last ones are replays
+        for step in range(CUDAGRAPH_WARMUP + 3):  # past the capture: the last 3 are replays
             batch = make_batch(seed=step).to("cuda")
             torch.manual_seed(step)
             expected = eager.step(batch.clone())

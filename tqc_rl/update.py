@@ -18,7 +18,8 @@ def _trainable(params: TensorDictBase) -> list[torch.Tensor]:
     return [p for p in params.values(True, True) if p.requires_grad]
 
 
-CUDAGRAPH_WARMUP = 3  # eager-stream calls before the capture (compilation included)
+CUDAGRAPH_WARMUP = 5  # calls up to the capture: compilation and its recompilations (Adam's lazy
+# state appears at the first step) must be over by then, as in TorchRL's sota scripts
 
 
 def configure_tf32(device: torch.device | str, enabled: bool) -> None:
