@@ -32,7 +32,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_train_resume import TINY, TOTAL, compare_with_straight, tiny_config
+from test_train_resume import TINY, TOTAL, compare_with_straight, stored_replay, tiny_config
 
 from tqc_rl.cli import EXIT_RUN_IN_USE, EXIT_WRITE_FAILED, main
 from tqc_rl.sweep.runner import execute_run
@@ -311,7 +311,8 @@ def test_non_finite_env_output_can_reset_the_episode(
     assert loop.TransitionStream.calls == 301  # the poisoned step is not counted
     assert json.loads((tmp_path / "run" / SUMMARY_FILE).read_text())["non_finite_resets"] == 1
     state = load_checkpoint(tmp_path / "run" / CHECKPOINT_FILE)
-    stored = state["replay_buffer"]["_storage"]["_storage"]
+    buffer = stored_replay(tmp_path / "run")
+    stored = buffer.storage[: len(buffer)].to_dict()
     assert state["non_finite_resets"] == 1
     assert all(torch.isfinite(value).all() for value in _leaves(stored))
     counted = tmp_path / "run" / "metrics" / "scalars" / "train" / "non_finite_resets.csv"

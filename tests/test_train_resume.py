@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from tqc_rl.cli import main
 from tqc_rl.train import Algorithm, TrainingDivergedError, resume, train
@@ -21,7 +22,8 @@ from tqc_rl.train.checkpoint import (
 )
 from tqc_rl.train.config import apply_overrides
 from tqc_rl.train.recipes import get_recipe
-from tqc_rl.train.rundir import CHECKPOINT_FILE, EVALUATIONS_FILE
+from tqc_rl.train.replay_store import ReplayShards
+from tqc_rl.train.rundir import CHECKPOINT_FILE, EVALUATIONS_FILE, REPLAY_DIR
 
 TOTAL = 300
 TINY = [
@@ -80,10 +82,19 @@ def straight_run(tmp_path_factory) -> Path:
     return train(tiny_config(root), run_dir=root / "run").run_dir
 
 
-def compare_with_straight(straight: Path, other: Path) -> None:
+def stored_replay(run_dir: Path) -> TensorDictReplayBuffer:
+    """The replay buffer of ``run_dir``'s checkpoint, rebuilt from its shard files."""
+    state = load_checkpoint(run_dir / CHECKPOINT_FILE)
+    capacity = state["config"]["replay"]["capacity"]
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))
+    ReplayShards(run_dir / REPLAY_DIR, 1).load_state_dict(buffer, state["replay_buffer"])
+    return buffer
+
+
+def compare_with_straight(straight: Path, other: Path, total: int = TOTAL) -> None:
     a = load_checkpoint(straight / CHECKPOINT_FILE)
     b = load_checkpoint(other / CHECKPOINT_FILE)
-    assert a["step"] == b["step"] == TOTAL
+    assert a["step"] == b["step"] == total
     for part in ("algorithm", "replay_buffer", "stream", "eval_env_rng", "rng", "evaluations"):
         assert_same_state(a[part], b[part], part)
     assert logged_metrics(straight) == logged_metrics(other)
@@ -109,14 +120,14 @@ class _Payload:
 
 
 def test_checkpoint_holds_only_the_filled_part_of_the_replay(tmp_path: Path) -> None:
-    """100 of 100 000 slots filled: the file is far smaller than the storage's capacity."""
+    """100 of 100 000 slots filled: the files are far smaller than the storage's capacity."""
     config = tiny_config(tmp_path, "replay.capacity=100000", "total_steps=100")
     run_dir = train(config, run_dir=tmp_path / "run").run_dir
-    state = load_checkpoint(run_dir / CHECKPOINT_FILE)
-    observations = state["replay_buffer"]["_storage"]["_storage"]["observation"]
-    assert observations.shape == (100, 11)
+    buffer = stored_replay(run_dir)
+    assert len(buffer) == 100 and buffer.storage[:100]["observation"].shape == (100, 11)
     capacity_bytes = 100_000 * 11 * 4  # one capacity-sized observation tensor alone
-    assert (run_dir / CHECKPOINT_FILE).stat().st_size < capacity_bytes / 10
+    written = sum(path.stat().st_size for path in run_dir.rglob("*.pt"))  # checkpoint, shards
+    assert written < capacity_bytes / 10
 
 
 def test_crafted_checkpoint_is_rejected_without_running_it(tmp_path: Path, capsys) -> None:

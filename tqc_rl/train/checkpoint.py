@@ -22,7 +22,9 @@ import hashlib
 import os
 import pickle
 import random
-from collections.abc import Callable, Sequence
+import signal
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -32,12 +34,35 @@ from tensordict import TensorDict
 from torchrl.data import ReplayBuffer
 
 # /2: the policy acts, and the critics and the replay buffer see actions, in [-1, 1].
-CHECKPOINT_FORMAT = "tqc_rl.checkpoint/2"
+# /3: the replay storage is in shard files beside the checkpoint (train/replay_store.py);
+# /2, with the filled storage inline, is still read.
+CHECKPOINT_FORMAT = "tqc_rl.checkpoint/3"
+READABLE_FORMATS = (CHECKPOINT_FORMAT, "tqc_rl.checkpoint/2")
 OLD_FORMATS = {
     "tqc_rl.checkpoint/1": "written by an older tqc_rl whose policy and critics act in the "
     "environment's own action bounds; this version acts in [-1, 1] (as the official TQC code "
     "does), so the checkpoint cannot be resumed or evaluated: train the run again"
 }
+
+
+KILL_AT_VARIABLE = "TQC_RL_TEST_KILL_AT"
+_kill_passes: Counter[str] = Counter()
+
+
+def kill_point(name: str) -> None:
+    """Test hook: SIGKILL this process on its ``n``-th pass through point ``name``.
+
+    Does nothing unless the environment variable ``TQC_RL_TEST_KILL_AT`` is ``name:n``
+    (tests/test_replay_store.py kills runs inside checkpoint writes with it). The points:
+    ``shard`` (a shard's temporary file partly written), ``shards-written`` (the new shards
+    in place, checkpoint.pt not yet written), ``checkpoint`` (checkpoint.pt's temporary
+    file partly written) and ``committed`` (checkpoint.pt in place, old shards not deleted).
+    """
+    point, _, count = os.environ.get(KILL_AT_VARIABLE, "").partition(":")
+    if point == name:
+        _kill_passes[name] += 1
+        if _kill_passes[name] == int(count or 1):
+            os.kill(os.getpid(), signal.SIGKILL)
 
 
 class CheckpointError(ValueError):
@@ -132,6 +157,23 @@ def _os_error(error: BaseException) -> OSError | None:
     return error
 
 
+@contextlib.contextmanager
+def checkpoint_write_errors(path: Path) -> Iterator[None]:
+    """Turn an ``OSError`` in the block into :class:`CheckpointWriteError` naming ``path``."""
+    try:
+        yield
+    except BaseException as error:
+        cause = _os_error(error)
+        if cause is None:
+            raise
+        reason = cause.strerror or str(cause)
+        if cause.errno == errno.ENOSPC:
+            reason = "the disk is full (no space left on device)"
+        raise CheckpointWriteError(
+            f"cannot write checkpoint {path}: {reason}; the previous checkpoint is kept"
+        ) from None
+
+
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
     """Atomically write ``state`` (plain containers and tensors) to ``path``, with its checksum.
 
@@ -143,24 +185,16 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     digests: list[str] = []
 
+    def write(file: BinaryIO) -> None:
+        torch.save({"format": CHECKPOINT_FORMAT, **state}, file)
+        kill_point("checkpoint")  # the temporary file is partly written (not flushed)
+
     def record(temporary: Path) -> None:
         digests.append(file_digest(temporary))
         write_checksums(path, [*recorded_digests(path), *digests])  # the old file or the new
 
-    try:
-        _write_atomically(
-            path, lambda file: torch.save({"format": CHECKPOINT_FORMAT, **state}, file), record
-        )
-    except BaseException as error:
-        cause = _os_error(error)
-        if cause is None:
-            raise
-        reason = cause.strerror or str(cause)
-        if cause.errno == errno.ENOSPC:
-            reason = "the disk is full (no space left on device)"
-        raise CheckpointWriteError(
-            f"cannot write checkpoint {path}: {reason}; the previous checkpoint is kept"
-        ) from None
+    with checkpoint_write_errors(path):
+        _write_atomically(path, write, record)
     # The record already accepts the new file; dropping the old digest is tidying only.
     with contextlib.suppress(OSError):
         write_checksums(path, digests)
@@ -189,7 +223,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         raise CheckpointError(f"corrupt checkpoint {path}: {error}") from None
     if isinstance(state, dict) and state.get("format") in OLD_FORMATS:
         raise CheckpointError(f"{path}: {OLD_FORMATS[state['format']]}")
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+    if not isinstance(state, dict) or state.get("format") not in READABLE_FORMATS:
         raise CheckpointError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint")
     return state
 
@@ -229,10 +263,12 @@ def seed_everything(seed: int) -> None:
 
 
 def replay_buffer_state(buffer: ReplayBuffer) -> dict[str, Any]:
-    """``buffer.state_dict()`` with the storage cut to its filled part (smaller files).
+    """``buffer.state_dict()`` with the storage cut to its filled part, inline.
 
-    The filled part is copied: ``torch.save`` of a slice (a view) would write the whole
-    underlying storage, capacity included.
+    The replay state of ``tqc_rl.checkpoint/2``, measured by bench/checkpoint_cost.py
+    (checkpoints now keep the storage in shard files: train/replay_store.py). The filled
+    part is copied: ``torch.save`` of a slice (a view) would write the whole underlying
+    storage, capacity included.
     """
     state = buffer.state_dict()
     storage = state["_storage"]

@@ -31,7 +31,7 @@ from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy, evaluate_policy
 from tqc_rl.train.loop import TrainingDivergedError, TrainResult, resume, train
 from tqc_rl.train.plotting import plot_runs, plot_study
 from tqc_rl.train.recipes import RECIPES, get_recipe
-from tqc_rl.train.rundir import RunLockedError, load_agent, load_run
+from tqc_rl.train.rundir import RunLockedError, disk_space_warning, load_agent, load_run
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
@@ -139,6 +139,8 @@ def train_command(args: argparse.Namespace) -> int:
             print(json.dumps([config_to_dict(config) for config in configs], indent=2))
             return 0
         for config in configs:
+            if warning := disk_space_warning(config):
+                print(f"tqc-rl train: warning: {warning}", file=sys.stderr)
             code = _report(train(config))
             if code:
                 return code

@@ -29,8 +29,6 @@ from tqdm import tqdm
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import (
     file_sizes,
-    load_replay_buffer_state,
-    replay_buffer_state,
     rng_state,
     save_checkpoint,
     seed_everything,
@@ -50,11 +48,13 @@ from tqc_rl.train.env import (
     set_gym_rng_state,
 )
 from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy, evaluate_policy
+from tqc_rl.train.replay_store import ReplayShards
 from tqc_rl.train.rundir import (
     CHECKPOINT_FILE,
     CONFIG_FILE,
     EVALUATIONS_FILE,
     METRICS_DIR,
+    REPLAY_DIR,
     SUMMARY_FILE,
     hold_run,
     load_run,
@@ -154,6 +154,7 @@ class Trainer:
         self._non_finite_step = torch.tensor(-1, device=self.device)
         self._stop_signal: int | None = None
         self.run_dir = new_run_dir(config) if run_dir is None else Path(run_dir)
+        self.replay_shards = ReplayShards(self.run_dir / REPLAY_DIR, config.checkpoint.interval)
         self._lock = ExitStack()
         self._lock.enter_context(hold_run(self.run_dir))
         try:
@@ -363,7 +364,7 @@ class Trainer:
             "config": config_to_dict(self.config),
             "step": self.step,
             "algorithm": self.algorithm.updater.state_dict(),
-            "replay_buffer": replay_buffer_state(self.buffer),
+            "replay_buffer": self.replay_shards.state_dict(self.buffer),
             "stream": self.stream.state_dict(),
             "eval_env_rng": gym_rng_state(self.eval_env),
             "rng": rng_state(),
@@ -378,7 +379,7 @@ class Trainer:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict`; log files are cut back to their checkpointed size."""
         self.algorithm.updater.load_state_dict(state["algorithm"])
-        load_replay_buffer_state(self.buffer, state["replay_buffer"])
+        self.replay_shards.load_state_dict(self.buffer, state["replay_buffer"])
         self.stream.load_state_dict(state["stream"])
         set_gym_rng_state(self.eval_env, state["eval_env_rng"])
         if self.config.logging.backend == "csv":
@@ -398,6 +399,7 @@ class Trainer:
         self._raise_if_diverged()
         self._advance_wall_time()
         save_checkpoint(self.checkpoint_path, self.state_dict())
+        self.replay_shards.commit()
         self.checkpoint_step = self.step
 
     def final_score(self) -> float | None:

@@ -4,6 +4,7 @@ A run directory holds (docs/training.md, "Run directory", has the whole list)::
 
     config.json               the resolved config (rewritten at each resume)
     checkpoints/checkpoint.pt the latest checkpoint (with its .sha256)
+    replay/shard-*.pt         the replay storage the checkpoint lists (train/replay_store.py)
     evaluations.csv           one line per evaluation: step,return_mean,return_std
     summary.json              the final score and timings, once the run completed
     metrics/                  the CSV or TensorBoard logger's files
@@ -18,25 +19,30 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import shutil
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
+import torch
 from tensordict.nn import TensorDictModuleBase
+from torch.utils._pytree import tree_leaves
+from torchrl.envs import EnvBase
 from torchrl.objectives import LossModule
 
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import CheckpointError, load_checkpoint
 from tqc_rl.train.config import TrainConfig, apply_overrides, config_from_dict, validate_config
-from tqc_rl.train.env import make_env
+from tqc_rl.train.env import TRANSITION_KEYS, make_env
 
 CONFIG_FILE = "config.json"
 CHECKPOINT_FILE = Path("checkpoints") / "checkpoint.pt"
 EVALUATIONS_FILE = "evaluations.csv"
 SUMMARY_FILE = "summary.json"
 METRICS_DIR = "metrics"
+REPLAY_DIR = "replay"
 LOCK_FILE = "run.lock"
 RESUME_OVERRIDABLE = ("total_steps", "logging.progress_bar")
 
@@ -129,6 +135,44 @@ def load_run(run_dir: str | Path, overrides: Sequence[str] = ()) -> tuple[TrainC
     config = apply_overrides(config, overrides)
     validate_config(config)
     return config, state
+
+
+def transition_bytes(env: EnvBase) -> int:
+    """Bytes of one stored transition (:data:`~tqc_rl.train.env.TRANSITION_KEYS`) of ``env``."""
+    fake = env.fake_tensordict()
+    return sum(fake[key].numel() * fake[key].element_size() for key in TRANSITION_KEYS)
+
+
+def disk_space_warning(config: TrainConfig) -> str | None:
+    """A one-line warning when the disk of ``config.logging.root`` cannot hold the run.
+
+    A run's replay shards cover at most ``capacity + 2 * checkpoint.interval`` transitions
+    (the listed ones and a new block before the oldest is deleted; train/replay_store.py),
+    or ``total_steps``, and the checkpoint is at most two copies (during its replacement)
+    of the networks and optimizer states. ``None`` when the free space is enough.
+    """
+    env = make_env(config.env.id, seed=config.seed)
+    try:
+        per_transition = transition_bytes(env)
+        specs = EnvSpecs(env.observation_spec["observation"].shape[-1], env.action_spec)
+    finally:
+        env.close()
+    state = build_algorithm(config, specs).updater.state_dict()
+    networks = sum(leaf.numel() * leaf.element_size()
+                   for leaf in tree_leaves(state) if isinstance(leaf, torch.Tensor))  # fmt: skip
+    stored = min(config.total_steps, config.replay.capacity + 2 * config.checkpoint.interval)
+    needed = stored * per_transition + 2 * networks
+    root = Path(config.logging.root).absolute()
+    while not root.exists():
+        root = root.parent
+    free = shutil.disk_usage(root).free
+    if free >= needed:
+        return None
+    return (
+        f"{root} has {free / 1e9:.2f} GB free, but this run's replay shards and checkpoint "
+        f"need up to {needed / 1e9:.2f} GB ({stored} transitions of {per_transition} bytes "
+        f"and {networks / 1e6:.1f} MB of networks, twice); it will stop when the disk is full"
+    )
 
 
 @dataclass
