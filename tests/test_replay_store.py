@@ -1,0 +1,204 @@
+"""Replay shards: each checkpoint writes only the new blocks, and kill -9 inside a write."""
+
+from __future__ import annotations
+
+import collections
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+from test_train_resume import (
+    TINY,
+    assert_same_state,
+    compare_with_straight,
+    stored_replay,
+    tiny_config,
+)
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from bench import checkpoint_cost
+from tqc_rl.cli import main
+from tqc_rl.train import rundir
+from tqc_rl.train.checkpoint import (
+    KILL_AT_VARIABLE,
+    CheckpointError,
+    file_digest,
+    load_checkpoint,
+    replay_buffer_state,
+    write_checksums,
+)
+from tqc_rl.train.loop import resume, train
+from tqc_rl.train.replay_store import ReplayShards
+from tqc_rl.train.rundir import CHECKPOINT_FILE, REPLAY_DIR, disk_space_warning
+
+TQC_RL = str(Path(sys.executable).with_name("tqc-rl"))  # the console script
+CAPACITY, BLOCK = 7, 3
+
+
+def _buffer() -> TensorDictReplayBuffer:
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(CAPACITY), batch_size=2)
+
+
+def _write(buffer: TensorDictReplayBuffer, start: int, stop: int) -> None:
+    for n in range(start, stop):
+        done = torch.tensor([n % 3 == 0])
+        buffer.add(TensorDict({"observation": torch.full((2,), float(n)), "next": {"done": done}}))
+
+
+def _filled(buffer: TensorDictReplayBuffer) -> dict:
+    """What a resume must restore: the filled slots in slot order and the buffer's counters."""
+    state = buffer.state_dict()
+    del state["_storage"]["_storage"]  # its slots past len(buffer) are uninitialised memory
+    return {"slots": buffer.storage[: len(buffer)].to_dict(), "state": state}
+
+
+def _names(directory: Path) -> list[str]:
+    return sorted(path.name for path in directory.iterdir())
+
+
+def test_each_checkpoint_rebuilds_the_buffer_and_writes_only_new_blocks(tmp_path: Path) -> None:
+    """Before the first block, aligned, mid-block, wrapped, and more than capacity apart."""
+    buffer, shards, writes, tail = _buffer(), ReplayShards(tmp_path, BLOCK), 0, 0
+    for stop in (2, 3, 5, 9, 10, 20, 21, 40, 41):
+        _write(buffer, writes, stop)
+        before = {path.name: path.stat().st_mtime_ns for path in tmp_path.iterdir()}
+        state = shards.state_dict(buffer)
+        shards.commit()
+        rebuilt = _buffer()
+        ReplayShards(tmp_path, BLOCK).load_state_dict(rebuilt, state)
+        assert_same_state(_filled(buffer), _filled(rebuilt), f"after {stop} writes")
+        listed = [shard["name"] for shard in state["shards"]]
+        assert _names(tmp_path) == sorted(listed)  # nothing else is kept
+        new = sum(shard["count"] for shard in state["shards"] if shard["name"] not in before)
+        new_tail = stop - state["tail_start"]
+        assert new + new_tail <= stop - writes + tail  # what was added, and the last tail
+        kept = [name for name in listed if name in before]  # never rewritten
+        assert all(tmp_path.joinpath(name).stat().st_mtime_ns == before[name] for name in kept)
+        assert all(s["start"] + s["count"] > stop - CAPACITY for s in state["shards"])
+        writes, tail = stop, new_tail
+    assert state["tail"]["observation"].shape == (2, 2)  # writes 39 and 40, inline
+
+
+def test_a_resumed_store_goes_on_as_the_straight_one(tmp_path: Path) -> None:
+    """Checkpoints every block; the split one also mid-block (8), where a new process resumes."""
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    a, a_shards = _buffer(), ReplayShards(straight, BLOCK)
+    b, b_shards = _buffer(), ReplayShards(split, BLOCK)
+    writes = 0
+    for stop in (3, 6, 8, 9, 15, 18):
+        _write(a, writes, stop), _write(b, writes, stop)
+        writes = stop
+        if stop == 8:
+            state = b_shards.state_dict(b)
+            b_shards.commit()
+            b, b_shards = _buffer(), ReplayShards(split, BLOCK)
+            b_shards.load_state_dict(b, state)
+            continue
+        states = a_shards.state_dict(a), b_shards.state_dict(b)
+        a_shards.commit(), b_shards.commit()
+        assert_same_state(*states, f"at {stop} writes")  # names, SHA-256s, tails
+    assert _names(straight) == _names(split)
+
+
+def test_a_changed_or_missing_shard_is_refused(tmp_path: Path) -> None:
+    buffer, shards = _buffer(), ReplayShards(tmp_path, BLOCK)
+    _write(buffer, 0, 6)
+    state = shards.state_dict(buffer)
+    path = tmp_path / state["shards"][1]["name"]
+    content = bytearray(path.read_bytes())
+    content[-100] ^= 1
+    path.write_bytes(bytes(content))
+    with pytest.raises(CheckpointError, match=rf"checksum mismatch: replay shard {path} is not"):
+        ReplayShards(tmp_path, BLOCK).load_state_dict(_buffer(), state)
+    path.unlink()
+    with pytest.raises(CheckpointError, match=rf"replay shard {path}, which .* is missing"):
+        ReplayShards(tmp_path, BLOCK).load_state_dict(_buffer(), state)
+
+
+# ------------------------------------------------ kill -9 inside a checkpoint write
+WRAPPING = ["replay.capacity=150", "total_steps=400"]  # checkpoints at 100, 200, 300, 400
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("straight")
+    return train(tiny_config(root, *WRAPPING), run_dir=root / "run").run_dir
+
+
+@pytest.mark.parametrize(
+    ("point", "step", "left"),
+    [
+        ("shard", 200, ".shard-000000000200-000000000300.pt.tmp"),
+        ("shards-written", 200, "shard-000000000200-000000000300.pt"),
+        ("checkpoint", 200, "shard-000000000200-000000000300.pt"),
+        ("committed", 300, "shard-000000000000-000000000100.pt"),  # overwritten, not deleted
+    ],
+)
+def test_kill_9_inside_a_checkpoint_write_resumes_exactly(
+    point: str, step: int, left: str, straight: Path, tmp_path: Path
+) -> None:
+    """Killed at the third checkpoint (env step 300, the buffer has wrapped)."""
+    command = [TQC_RL, "train", "quick", *TINY, *WRAPPING, f"logging.root={tmp_path}"]
+    env = {**os.environ, KILL_AT_VARIABLE: f"{point}:3"}
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=1200)
+    assert done.returncode == -signal.SIGKILL, done.stderr[-2000:]
+    (run_dir,) = tmp_path.glob("quick/*")
+    state = load_checkpoint(run_dir / CHECKPOINT_FILE)
+    assert state["step"] == step
+    listed = {shard["name"] for shard in state["replay_buffer"]["shards"]}
+    assert left in _names(run_dir / REPLAY_DIR) and left not in listed
+    assert main(["train", "--resume", str(run_dir), "total_steps=400"]) == 0
+    compare_with_straight(straight, run_dir, total=400)
+    final = load_checkpoint(run_dir / CHECKPOINT_FILE)["replay_buffer"]["shards"]
+    assert _names(run_dir / REPLAY_DIR) == sorted(shard["name"] for shard in final)
+
+
+def test_a_format_2_checkpoint_with_the_buffer_inline_resumes_exactly(
+    straight: Path, tmp_path: Path
+) -> None:
+    run_dir = train(tiny_config(tmp_path, *WRAPPING, "total_steps=200"), tmp_path / "run").run_dir
+    path = run_dir / CHECKPOINT_FILE
+    state = load_checkpoint(path)
+    state["replay_buffer"] = replay_buffer_state(stored_replay(run_dir))
+    torch.save({**state, "format": "tqc_rl.checkpoint/2"}, path)
+    write_checksums(path, [file_digest(path)])
+    shutil.rmtree(run_dir / REPLAY_DIR)
+    assert resume(run_dir, ["total_steps=400"]).status == "completed"
+    compare_with_straight(straight, run_dir, total=400)
+
+
+# ------------------------------------------------------------ disk space, bench
+Usage = collections.namedtuple("Usage", "total used free")
+
+
+def test_train_warns_in_one_line_when_the_disk_cannot_hold_the_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    config = tiny_config(tmp_path, "replay.capacity=1000000", "total_steps=2000000")
+    assert disk_space_warning(config) is None  # this disk holds 1.2M Hopper transitions
+    monkeypatch.setattr(rundir.shutil, "disk_usage", lambda path: Usage(0, 0, 10**6))
+    warning = disk_space_warning(config)
+    assert warning.startswith(f"{tmp_path} has 0.00 GB free, but this run's replay shards")
+    assert "1100000 transitions of 107 bytes" in warning  # 2 x 11 + 3 float32, 3 bools
+    assert main(["train", "quick", *TINY, f"logging.root={tmp_path}", "total_steps=100"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"tqc-rl train: warning: {tmp_path} has 0.00 GB")
+
+
+def test_bench_runs_small_and_the_shards_write_less(tmp_path: Path, capsys) -> None:
+    argv = ["--transitions", "3000", "--new", "1000", "--env", "Hopper-v5", f"--dir={tmp_path}"]
+    assert checkpoint_cost.main([*argv, "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    inline, shards = summary["results"]
+    assert inline["way"] == "inline" and shards["way"] == "shards"
+    assert inline["resumed_exactly"] and shards["resumed_exactly"]
+    shard_bytes = 1000 * summary["bytes_per_transition"]
+    assert shards["bytes_written"] < inline["bytes_written"] - shard_bytes  # 2000 fewer at least
+    assert not any(tmp_path.iterdir())  # its files are deleted
