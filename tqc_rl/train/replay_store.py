@@ -24,6 +24,7 @@ buffer wraps, the slots the last checkpoint needs are overwritten before the nex
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -88,7 +89,7 @@ class ReplayShards:
             self.shards = [s for s in self.shards if s["start"] + s["count"] > overwritten]
             tail_start = max(self.written, overwritten)
             if tail_start < writes:
-                tail = _slots(buffer, tail_start, writes).to_dict()
+                tail = _slots(buffer, tail_start, writes)
         kill_point("shards-written")
         return {
             "buffer": state,
@@ -101,11 +102,7 @@ class ReplayShards:
 
     def _write(self, buffer: ReplayBuffer, name: str, start: int, end: int) -> dict[str, Any]:
         """Write the slots of writes ``[start, end)`` to shard ``name``; its manifest entry."""
-        data = {
-            "format": SHARD_FORMAT,
-            "start": start,
-            "data": _slots(buffer, start, end).to_dict(),
-        }
+        data = {"format": SHARD_FORMAT, "start": start, "data": _slots(buffer, start, end)}
         path = self.directory / name
         digests: list[str] = []
 
@@ -171,10 +168,21 @@ class ReplayShards:
                     path.unlink(missing_ok=True)
 
 
-def _slots(buffer: ReplayBuffer, start: int, end: int) -> TensorDictBase:
-    """A CPU copy of the slots of writes ``[start, end)``, in write order: ``[end - start]``."""
+def _slots(buffer: ReplayBuffer, start: int, end: int) -> dict[str, Any]:
+    """A CPU copy of the slots of writes ``[start, end)``, in write order (leaves ``[n, ...]``).
+
+    Its keys are interned, so that ``torch.save`` (whose pickle memoises strings by
+    identity) writes the same bytes for the same slots, however the storage was built.
+    """
     index = torch.arange(start, end) % buffer.storage.max_size
-    return buffer.storage[index].to("cpu")
+    return _interned(buffer.storage[index].to("cpu"))
+
+
+def _interned(data: TensorDictBase) -> dict[str, Any]:
+    return {
+        sys.intern(key): _interned(value) if isinstance(value, TensorDictBase) else value
+        for key, value in data.items()
+    }
 
 
 def _put(buffer: ReplayBuffer, start: int, data: TensorDictBase) -> None:
