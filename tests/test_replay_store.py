@@ -186,7 +186,7 @@ def test_train_warns_in_one_line_when_the_disk_cannot_hold_the_run(
     monkeypatch.setattr(rundir.shutil, "disk_usage", lambda path: Usage(0, 0, 1000))
     warning = disk_space_warning(config)
     assert warning.startswith(f"{tmp_path} has 0.00 GB free, but this run's replay shards")
-    assert "1000200 transitions of 107 bytes" in warning  # C + 2 blocks; 2 x 11 + 3 float32, 3 bool
+    assert "1000200 transitions of 115 bytes" in warning  # C + 2 blocks; 25 float32, 3 bool, index
     assert main(["train", "quick", *TINY, f"logging.root={tmp_path}", "total_steps=100"]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"tqc-rl train: warning: {tmp_path} has 0.00 GB")

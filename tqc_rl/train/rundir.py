@@ -138,9 +138,13 @@ def load_run(run_dir: str | Path, overrides: Sequence[str] = ()) -> tuple[TrainC
 
 
 def transition_bytes(env: EnvBase) -> int:
-    """Bytes of one stored transition (:data:`~tqc_rl.train.env.TRANSITION_KEYS`) of ``env``."""
+    """Bytes of one stored transition of ``env``: its ``TRANSITION_KEYS`` and the ``index``.
+
+    (``TensorDictReplayBuffer`` stores each transition's int64 slot index with it.)
+    """
     fake = env.fake_tensordict()
-    return sum(fake[key].numel() * fake[key].element_size() for key in TRANSITION_KEYS)
+    keys = sum(fake[key].numel() * fake[key].element_size() for key in TRANSITION_KEYS)
+    return keys + torch.empty((), dtype=torch.int64).element_size()
 
 
 def disk_space_warning(config: TrainConfig) -> str | None:
