@@ -24,6 +24,7 @@ buffer wraps, the slots the last checkpoint needs are overwritten before the nex
 
 from __future__ import annotations
 
+import pickle
 import sys
 from pathlib import Path
 from typing import Any
@@ -149,7 +150,7 @@ class ReplayShards:
             )
         try:
             content = torch.load(path, weights_only=True, mmap=True)
-        except Exception as error:  # a digest match makes this unlikely: say what failed
+        except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError) as error:
             raise CheckpointError(f"corrupt replay shard {path}: {error}") from None
         if content.get("format") != SHARD_FORMAT or content.get("start") != shard["start"]:
             raise CheckpointError(f"{path} is not the {SHARD_FORMAT} shard the checkpoint lists")
