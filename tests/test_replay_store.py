@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import errno
 import json
 import os
 import shutil
@@ -25,10 +26,11 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from bench import checkpoint_cost
 from tqc_rl.cli import main
-from tqc_rl.train import rundir
+from tqc_rl.train import checkpoint, rundir
 from tqc_rl.train.checkpoint import (
     KILL_AT_VARIABLE,
     CheckpointError,
+    CheckpointWriteError,
     file_digest,
     load_checkpoint,
     replay_buffer_state,
@@ -120,6 +122,34 @@ def test_a_changed_or_missing_shard_is_refused(tmp_path: Path) -> None:
     path.unlink()
     with pytest.raises(CheckpointError, match=rf"replay shard {path}, which .* is missing"):
         ReplayShards(tmp_path, BLOCK).load_state_dict(_buffer(), state)
+
+
+def test_a_full_disk_while_writing_a_shard_keeps_the_previous_state(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    buffer, shards = _buffer(), ReplayShards(tmp_path, BLOCK)
+    _write(buffer, 0, 3)
+    first = shards.state_dict(buffer)
+    shards.commit()
+    _write(buffer, 3, 6)
+
+    def full_disk(path, mode="r", *args, **kwargs):
+        if Path(path).name.startswith(".shard-"):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return open(path, mode, *args, **kwargs)
+
+    monkeypatch.setattr(checkpoint, "open", full_disk, raising=False)
+    shard = tmp_path / "shard-000000000003-000000000006.pt"
+    with pytest.raises(
+        CheckpointWriteError, match=rf"cannot write checkpoint {shard}: the disk is"
+    ):
+        shards.state_dict(buffer)
+    monkeypatch.undo()
+    assert _names(tmp_path) == [first["shards"][0]["name"]]  # no temporary file
+    rebuilt = _buffer()
+    ReplayShards(tmp_path, BLOCK).load_state_dict(rebuilt, first)
+    assert len(rebuilt) == 3
+    assert [s["name"] for s in shards.state_dict(buffer)["shards"]] == sorted(_names(tmp_path))
 
 
 # ------------------------------------------------ kill -9 inside a checkpoint write
