@@ -190,6 +190,24 @@ def test_kill_9_inside_a_checkpoint_write_resumes_exactly(
     assert _names(run_dir / REPLAY_DIR) == sorted(shard["name"] for shard in final)
 
 
+def test_resume_with_a_changed_shard_is_one_line_exit_2(
+    straight: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    run_dir = Path(shutil.copytree(straight, tmp_path / "run"))
+    before = {path: path.read_bytes() for path in run_dir.rglob("*") if path.is_file()}
+    shard = sorted((run_dir / REPLAY_DIR).iterdir())[0]
+    content = bytearray(shard.read_bytes())
+    content[-100] ^= 1
+    shard.write_bytes(bytes(content))
+    assert main(["train", "--resume", str(run_dir), "total_steps=500"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"checksum mismatch: replay shard {shard} is not the file" in err[0]
+    after = {path: path.read_bytes() for path in run_dir.rglob("*") if path.is_file()}
+    for files in (before, after):  # the lock holds the last pid; the shard is the damage
+        del files[run_dir / "run.lock"], files[shard]
+    assert after == before  # nothing else was touched
+
+
 def test_a_format_2_checkpoint_with_the_buffer_inline_resumes_exactly(
     straight: Path, tmp_path: Path
 ) -> None:
