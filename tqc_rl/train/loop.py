@@ -40,11 +40,13 @@ from tqc_rl.train.config import (
 )
 from tqc_rl.train.env import TRANSITION_KEYS, make_collector, make_env
 from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy, evaluate_policy
+from tqc_rl.train.replay_store import ReplayShards
 from tqc_rl.train.rundir import (
     CHECKPOINT_FILE,
     CONFIG_FILE,
     EVALUATIONS_FILE,
     METRICS_DIR,
+    REPLAY_DIR,
     SUMMARY_FILE,
     hold_run,
     load_run,
@@ -128,6 +130,7 @@ class Trainer:
         self.checkpoint_step: int | None = None
         self._stop_signal: int | None = None
         self.run_dir = new_run_dir(config) if run_dir is None else Path(run_dir)
+        self.replay_shards = ReplayShards(self.run_dir / REPLAY_DIR, config.checkpoint.interval)
         self._lock = ExitStack()
         self._lock.enter_context(hold_run(self.run_dir))
         try:
@@ -277,18 +280,31 @@ class Trainer:
     # ------------------------------------------------------------- state & files
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue bit for bit (:func:`run_state`)."""
-        parts = self.algorithm.updater, self.buffer, self.collector, self.eval_env
+        parts = (
+            self.algorithm.updater,
+            self.replay_shards,
+            self.buffer,
+            self.collector,
+            self.eval_env,
+        )
         return run_state(self.step, *parts, self.record)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict`; log files are cut back to their checkpointed size."""
-        parts = self.algorithm.updater, self.buffer, self.collector, self.eval_env
+        parts = (
+            self.algorithm.updater,
+            self.replay_shards,
+            self.buffer,
+            self.collector,
+            self.eval_env,
+        )
         self.step = self.checkpoint_step = load_run_state(state, *parts, self.record)
 
     def save_checkpoint(self) -> None:
         self._raise_if_diverged()
         self.record.advance_wall_time()
         save_checkpoint(self.checkpoint_path, self.state_dict())
+        self.replay_shards.commit()
         self.checkpoint_step = self.step
 
     def final_score(self) -> float | None:
