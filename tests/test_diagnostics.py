@@ -38,7 +38,7 @@ from tqc_rl.train import apply_overrides, get_recipe, train
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.config import TrainConfig
 from tqc_rl.train.env import make_env, make_gym_env
-from tqc_rl.train.rundir import load_agent
+from tqc_rl.train.rundir import CONFIG_FILE, load_agent
 
 
 class DriftEnv(gymnasium.Env):
@@ -306,7 +306,7 @@ def test_cli_rejects_bad_input(tiny_runs, tmp_path, capsys) -> None:
     empty.mkdir()
     no_checkpoint = tmp_path / "no_checkpoint"
     no_checkpoint.mkdir()
-    (no_checkpoint / "config.json").write_text((tiny_runs["n2"] / "config.json").read_text())
+    (no_checkpoint / CONFIG_FILE).write_text((tiny_runs["n2"] / CONFIG_FILE).read_text())
     cases = {
         ("overestimation", str(tmp_path / "missing")): "no run directory",
         ("overestimation", str(empty)): "is not a run directory",

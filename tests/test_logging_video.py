@@ -21,6 +21,7 @@ from pathlib import Path
 import imageio
 import pytest
 import torch
+import yaml
 from test_train_recipes import SMOKE
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -98,7 +99,7 @@ def test_wandb_offline_run_holds_the_config_and_the_metrics(wandb_run: Path) -> 
     (run,) = [record.run for record in records if record.WhichOneof("record_type") == "run"]
     assert run.display_name == f"quick-{wandb_run.name}" and run.project == "tqc-rl"
     logged_config = {item.key: json.loads(item.value_json) for item in run.config.update}
-    saved = json.loads((wandb_run / CONFIG_FILE).read_text())
+    saved = yaml.safe_load((wandb_run / CONFIG_FILE).read_text())
     assert {key: logged_config[key] for key in saved} == saved  # the resolved config
     assert logged_config["recipe"] == "quick" and logged_config["seed"] == 4
     assert logged_config["env"]["id"] == "Hopper-v5"

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
 from test_train_resume import assert_same_state, logged_metrics
 from torchrl.data import Bounded
 
@@ -21,13 +22,20 @@ from tqc_rl.train.checkpoint import file_digest, load_checkpoint, write_checksum
 from tqc_rl.train.config import (
     apply_overrides,
     config_from_dict,
-    config_to_dict,
     validate_config,
     variant_name,
 )
 from tqc_rl.train.plotting import plot_study
 from tqc_rl.train.recipes import RECIPES
-from tqc_rl.train.rundir import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
+from tqc_rl.train.rundir import (
+    CHECKPOINT_FILE,
+    CONFIG_FILE,
+    EVALUATIONS_FILE,
+    JSON_CONFIG_FILE,
+    SUMMARY_FILE,
+    read_config,
+    write_config,
+)
 
 STUDIES = [name for name in RECIPES if name.startswith("appendix_")]
 
@@ -144,7 +152,7 @@ def expected_runs(study: str) -> dict[tuple[str, str, int], tuple]:
 def test_warmup_is_the_familys_and_settable_from_the_cli(study, family_steps, capsys) -> None:
     assert {config.random_steps for config in RECIPES[study].build()} == {family_steps}
     assert main(["train", study, "random_steps=1234", "--print-config"]) == 0
-    printed = json.loads(capsys.readouterr().out)
+    printed = yaml.safe_load(capsys.readouterr().out)
     assert {config["random_steps"] for config in printed} == {1234}
 
 
@@ -182,12 +190,12 @@ def test_study_file_runs_like_the_cli(tmp_path: Path, capsys) -> None:
     """``python recipes/appendix_f3.py ...`` is ``tqc-rl train appendix_f3 ...``."""
     overrides = ["seed=2", "--print-config"]
     assert main(["train", "appendix_f3", *overrides]) == 0
-    from_cli = json.loads(capsys.readouterr().out)
+    from_cli = yaml.safe_load(capsys.readouterr().out)
     script = subprocess.run(
         [sys.executable, str(RECIPES_DIR / "appendix_f3.py"), *overrides],
         capture_output=True, text=True, cwd=tmp_path, check=True,
     )  # fmt: skip
-    assert json.loads(script.stdout) == from_cli
+    assert yaml.safe_load(script.stdout) == from_cli
     assert len(from_cli) == len(RECIPES["appendix_f3"].build()) and from_cli[0]["seed"] == 2
 
 
@@ -230,7 +238,7 @@ def test_study_run_smoke(config: TrainConfig, tmp_path: Path) -> None:
     config = apply_overrides(config, [*SMOKE, *random_start, f"logging.root={tmp_path}"])
     result = train(config)
     assert result.status == "completed" and result.step == 100
-    saved = json.loads((result.run_dir / CONFIG_FILE).read_text())
+    saved = yaml.safe_load((result.run_dir / CONFIG_FILE).read_text())
     assert config_from_dict(saved) == config
     assert json.loads((result.run_dir / SUMMARY_FILE).read_text())["env_steps"] == 100
     evaluations = np.loadtxt(result.run_dir / EVALUATIONS_FILE, delimiter=",", ndmin=2)
@@ -313,20 +321,23 @@ def test_run_directory_of_an_old_version_resumes(tmp_path: Path) -> None:
     state["config"] = _as_saved_before_variants_were_configs(state["config"])
     torch.save(state, checkpoint)
     write_checksums(checkpoint, [file_digest(checkpoint)])
-    saved = json.loads((run_dir / CONFIG_FILE).read_text())
-    (run_dir / CONFIG_FILE).write_text(json.dumps(_as_saved_before_variants_were_configs(saved)))
+    saved = yaml.safe_load((run_dir / CONFIG_FILE).read_text())
+    (run_dir / CONFIG_FILE).unlink()  # those versions wrote config.json
+    old = json.dumps(_as_saved_before_variants_were_configs(saved))
+    (run_dir / JSON_CONFIG_FILE).write_text(old)
+    assert read_config(run_dir).algorithm == "td3"
     assert resume(run_dir, ["total_steps=150"]).step == 150
-    resumed = config_from_dict(json.loads((run_dir / CONFIG_FILE).read_text()))
+    resumed = read_config(run_dir)
     assert resumed == apply_overrides(config, ["total_steps=150"])
     assert (resumed.algorithm, variant_name(resumed)) == ("td3", "QTD3")
 
 
 def fake_run(root: Path, config: TrainConfig, seed: int, returns: list[float]) -> None:
-    """A run directory as the loop writes it: config.json and evaluations.csv."""
+    """A run directory as the loop writes it: config.yaml and evaluations.csv."""
     name = f"{config.recipe}-{config.label}-{config.env.id}-{config.random_steps}-{seed}"
     run_dir = root / name.replace(" ", "_")
     run_dir.mkdir(parents=True)
-    (run_dir / CONFIG_FILE).write_text(json.dumps(config_to_dict(config)))
+    write_config(run_dir, config)
     lines = [f"{1000 * (i + 1)},{value!r},0.0\n" for i, value in enumerate(returns)]
     (run_dir / EVALUATIONS_FILE).write_text("".join(lines))
 
@@ -388,7 +399,7 @@ def test_plot_study_star_panel_and_cli(tmp_path: Path, f3_runs: Path, capsys) ->
 
 def test_train_seeds_option_repeats_the_study_per_seed(capsys) -> None:
     assert main(["train", "appendix_f3", "--seeds", "0-1", "--print-config"]) == 0
-    configs = json.loads(capsys.readouterr().out)
+    configs = yaml.safe_load(capsys.readouterr().out)
     runs = len(RECIPES["appendix_f3"].build())
     assert [c["seed"] for c in configs] == [0] * runs + [1] * runs
     assert [c["label"] for c in configs[:runs]] == [c["label"] for c in configs[runs:]]

@@ -18,9 +18,14 @@ from tqc_rl.cli import main
 from tqc_rl.sweep.plan import expand_sweep, parse_grid, write_manifest
 from tqc_rl.sweep.results import ERROR_FILE, RunState, read_manifest, run_state, write_report
 from tqc_rl.train.checkpoint import load_checkpoint
-from tqc_rl.train.config import apply_overrides, config_to_dict, parse_seeds
+from tqc_rl.train.config import apply_overrides, parse_seeds
 from tqc_rl.train.recipes import RECIPES, Recipe, get_recipe
-from tqc_rl.train.rundir import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
+from tqc_rl.train.rundir import (
+    CHECKPOINT_FILE,
+    EVALUATIONS_FILE,
+    SUMMARY_FILE,
+    write_config,
+)
 
 TOTAL = 600
 TQC_RL = str(Path(sys.executable).with_name("tqc-rl"))  # the console script
@@ -128,7 +133,7 @@ def test_report_tabulates_scores_and_plots(
     scores = {}
     for index, run in enumerate(runs[:-1]):  # the last run (N=3, seed 2) never started
         run.run_dir.mkdir(parents=True)
-        (run.run_dir / CONFIG_FILE).write_text(json.dumps(config_to_dict(run.config)))
+        write_config(run.run_dir, run.config)
         (run.run_dir / EVALUATIONS_FILE).write_text(f"1000,{-index},0.0\n2000,{index},0.0\n")
         scores.setdefault(run.variant, []).append(float(index))
         (run.run_dir / SUMMARY_FILE).write_text(json.dumps({"final_score": float(index)}))
@@ -172,7 +177,7 @@ def test_refuses_a_results_dir_holding_other_configs(
 ) -> None:
     (run,) = expand_sweep("quick", ["loss.kappa=2"], tmp_path, seeds=[0])
     run.run_dir.mkdir(parents=True)
-    (run.run_dir / CONFIG_FILE).write_text(json.dumps(config_to_dict(run.config)))
+    write_config(run.run_dir, run.config)
     assert main(["sweep", "quick", "loss.kappa=3", "--seeds", "0", "--results", str(tmp_path)]) == 2
     assert "holds a run with loss.kappa=2.0, this sweep asks for 3.0" in capsys.readouterr().err
 

@@ -12,6 +12,7 @@ from torch import Tensor, nn
 from tqc_rl.cli import main
 from tqc_rl.objectives.functional import quantile_huber_loss, truncate_atoms
 from tqc_rl.toy import MethodConfig, ToyMDP, ToySetup, summarize, train, train_parallel
+from tqc_rl.toy.cli import ToyOptions, parse_overrides
 from tqc_rl.toy.ensemble import ToyEnsemble, init_member_parameters
 from tqc_rl.toy.methods import avg, min_, tqc
 from tqc_rl.toy.metrics import trimmed_mean
@@ -203,8 +204,18 @@ def test_cli_writes_table_and_figure(tmp_path, capsys) -> None:
     assert "robust bias" in printed and "tqc" in printed
 
 
+def test_cli_keys_parse_to_their_types() -> None:
+    options = parse_overrides(["methods=tqc,avg,tqc", "tqc_d=0,2", "seeds=3e0", "lr=3e-4",
+                               "member_chunk=none", "out=results/toy"])  # fmt: skip
+    assert options.methods == ("tqc", "avg") and options.tqc_d == (0, 2)
+    assert (options.seeds, options.lr, options.member_chunk) == (3, 3e-4, None)
+    assert options.out == "results/toy" and options.preset == "full"
+    assert parse_overrides([]) == ToyOptions()
+
+
 @pytest.mark.parametrize(
-    "bad", ["foo=1", "reward=tan", "seeds=x", "methods=avg,max", "seeds=0", "atom_sort=fast"]
+    "bad",
+    ["foo=1", "reward=tan", "seeds=x", "methods=avg,max", "seeds=0", "atom_sort=fast", "lr"],
 )
 def test_cli_rejects_bad_input_with_one_line(bad: str, capsys) -> None:
     assert main(["toy", bad]) == 2

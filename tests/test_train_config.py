@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
+import yaml
 
 from tqc_rl.cli import main
 from tqc_rl.train.config import (
@@ -16,6 +19,13 @@ from tqc_rl.train.config import (
     variant_name,
 )
 from tqc_rl.train.recipes import RECIPES
+from tqc_rl.train.rundir import (
+    CONFIG_FILE,
+    JSON_CONFIG_FILE,
+    config_file,
+    read_config,
+    write_config,
+)
 from tqc_rl.variants import VARIANT_NAMES, parse_variant
 
 
@@ -39,6 +49,12 @@ def test_overrides_parse_each_type() -> None:
     assert config.env.id == "Walker2d-v5"
     assert apply_overrides(config, ["loss.target_entropy=none"]).loss.target_entropy is None
     assert TrainConfig().total_steps == 1_000_000  # the input config is not modified
+    for text, drop in (("null", None), ("None", None), ("0", 0)):
+        item = f"loss.top_quantiles_to_drop_per_net={text}"
+        assert apply_overrides(config, [item]).loss.top_quantiles_to_drop_per_net == drop
+    for text, value in (("true", True), ("off", False), ("yes", True), ("0", False)):
+        assert apply_overrides(config, [f"optim.compile={text}"]).optim.compile is value
+    assert apply_overrides(config, ["env.id=1e-3"]).env.id == "1e-3"  # strings stay as typed
 
 
 def test_config_round_trips_through_a_dict() -> None:
@@ -56,6 +72,10 @@ def test_config_round_trips_through_a_dict() -> None:
         ("loss.pooled=maybe", "expected a boolean"),
         ("optim.tau=fast", "optim.tau: expected a number"),
         ("seed", "key=value"),
+        ("seed=none", "seed: expected an integer, got 'none'"),
+        ("networks.critic_cells=64,x", "networks.critic_cells: expected comma-separated integ"),
+        ("loss.k=high", "loss.k: expected a number or none"),
+        ("zzz=1", r"unknown config key 'zzz' \(--print-config lists the keys\)"),
     ],
 )
 def test_bad_overrides_are_named(override: str, message: str) -> None:
@@ -119,6 +139,40 @@ def test_cli_bad_input_is_one_line_exit_2_and_writes_nothing(
     assert code == 2
     assert len(err.splitlines()) == 1 and message in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_run_config_is_yaml_and_older_json_still_reads(tmp_path) -> None:
+    config = apply_overrides(TrainConfig(), ["networks.critic_cells=64,32", "loss.k=none"])
+    write_config(tmp_path, config)
+    assert read_config(tmp_path) == config
+    saved = yaml.safe_load((tmp_path / CONFIG_FILE).read_text())
+    assert saved["networks"]["critic_cells"] == [64, 32] and saved["loss"]["k"] is None
+    old = tmp_path / "old"
+    old.mkdir()
+    data = config_to_dict(config)
+    del data["env"]["non_finite"]  # a key added later: its default
+    (old / JSON_CONFIG_FILE).write_text(json.dumps(data))
+    assert config_file(old) == old / JSON_CONFIG_FILE and read_config(old) == config
+    write_config(old, apply_overrides(config, ["total_steps=7"]))  # YAML wins once written
+    assert read_config(old).total_steps == 7
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("loss: [1, 2", "config.yaml is not valid YAML"),
+        ("- 3", "holds no config mapping"),
+        ("loss:\n  kapa: 2", "unknown config key 'loss.kapa' in the saved config"),
+        ("seed: one", "seed in the saved config"),
+    ],
+)
+def test_bad_run_config_is_one_line(text: str, message: str, tmp_path) -> None:
+    (tmp_path / CONFIG_FILE).write_text(text)
+    with pytest.raises(ValueError, match=message) as error:
+        read_config(tmp_path)
+    assert "\n" not in str(error.value)
+    with pytest.raises(ValueError, match="is not a run directory"):
+        read_config(tmp_path / "missing")
 
 
 def test_list_names_every_recipe(capsys) -> None:

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from tqc_rl.cli import main
 from tqc_rl.train.checkpoint import load_checkpoint
@@ -91,12 +92,12 @@ def test_paper_recipes_use_table_5_and_6() -> None:
 def test_recipe_file_runs_like_the_cli(tmp_path: Path, capsys) -> None:
     overrides = ["seed=7", "loss.top_quantiles_to_drop_per_net=3"]
     assert main(["train", "hopper", *overrides, "--print-config"]) == 0
-    from_cli = json.loads(capsys.readouterr().out)
+    from_cli = yaml.safe_load(capsys.readouterr().out)
     script = subprocess.run(
         [sys.executable, str(RECIPES_DIR / "hopper.py"), *overrides, "--print-config"],
         capture_output=True, text=True, cwd=tmp_path, check=True,
     )  # fmt: skip
-    assert json.loads(script.stdout) == from_cli
+    assert yaml.safe_load(script.stdout) == from_cli
     assert from_cli[0]["seed"] == 7 and from_cli[0]["loss"]["top_quantiles_to_drop_per_net"] == 3
 
 
@@ -144,7 +145,7 @@ def test_plot_rejects_a_folder_without_runs(tmp_path: Path, capsys) -> None:
 
 
 def test_config_file_is_the_resolved_config(smoke_runs: dict[str, Path]) -> None:
-    saved = json.loads((smoke_runs["ant"] / CONFIG_FILE).read_text())
+    saved = yaml.safe_load((smoke_runs["ant"] / CONFIG_FILE).read_text())
     assert saved["total_steps"] == 100 and saved["env"]["id"] == "Ant-v5"
     assert saved["networks"]["critic_cells"] == [8]
 
@@ -153,7 +154,7 @@ def test_bf16_hidden_layers_train_and_are_saved_in_the_config(tmp_path) -> None:
     argv = ["train", "quick", *SMOKE, "networks.critic_hidden_dtype=bfloat16"]
     assert main([*argv, f"logging.root={tmp_path}"]) == 0
     (run_dir,) = (tmp_path / "quick").iterdir()
-    config = json.loads((run_dir / CONFIG_FILE).read_text())
+    config = yaml.safe_load((run_dir / CONFIG_FILE).read_text())
     assert config["networks"]["critic_hidden_dtype"] == "bfloat16"
     summary = json.loads((run_dir / SUMMARY_FILE).read_text())
     assert summary["env_steps"] == 100 and math.isfinite(summary["final_score"])

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
 import pytest
 import torch
+import yaml
 
 from tqc_rl.cli import main
 from tqc_rl.train import Algorithm, TrainingDivergedError, resume, train
@@ -19,9 +21,16 @@ from tqc_rl.train.checkpoint import (
     load_checkpoint,
     write_checksums,
 )
-from tqc_rl.train.config import apply_overrides
+from tqc_rl.train.config import apply_overrides, config_from_dict, config_to_dict
+from tqc_rl.train.plotting import find_runs
 from tqc_rl.train.recipes import get_recipe
-from tqc_rl.train.rundir import CHECKPOINT_FILE, EVALUATIONS_FILE
+from tqc_rl.train.rundir import (
+    CHECKPOINT_FILE,
+    CONFIG_FILE,
+    EVALUATIONS_FILE,
+    JSON_CONFIG_FILE,
+    read_config,
+)
 
 TOTAL = 300
 TINY = [
@@ -89,13 +98,27 @@ def compare_with_straight(straight: Path, other: Path) -> None:
     assert logged_metrics(straight) == logged_metrics(other)
 
 
-def test_half_then_resume_is_bitwise_identical(straight_run: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("saved_as", [CONFIG_FILE, JSON_CONFIG_FILE])
+def test_half_then_resume_is_bitwise_identical(
+    saved_as: str, straight_run: Path, tmp_path: Path
+) -> None:
+    """Also for a run directory as older versions wrote it, with config.json only."""
     # 130 is mid-episode and mid logging interval: partial state must be carried over.
     first = train(tiny_config(tmp_path, "total_steps=130"), run_dir=tmp_path / "run")
     assert first.status == "completed" and first.step == 130
+    record = yaml.safe_load((first.run_dir / CONFIG_FILE).read_text())
+    assert config_from_dict(record) == tiny_config(tmp_path, "total_steps=130")
+    if saved_as == JSON_CONFIG_FILE:
+        (first.run_dir / CONFIG_FILE).unlink()
+        old = json.dumps(config_to_dict(tiny_config(tmp_path, "total_steps=130")))
+        (first.run_dir / JSON_CONFIG_FILE).write_text(old)
+        assert find_runs([tmp_path]) == [first.run_dir]
     result = resume(tmp_path / "run", [f"total_steps={TOTAL}"])
     assert result.status == "completed" and result.step == TOTAL
     compare_with_straight(straight_run, tmp_path / "run")
+    assert read_config(first.run_dir) == tiny_config(tmp_path)  # config.yaml, rewritten
+    if saved_as == JSON_CONFIG_FILE:
+        assert (first.run_dir / JSON_CONFIG_FILE).read_text() == old  # left as it was
 
 
 class _Payload:

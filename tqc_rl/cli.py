@@ -1,8 +1,9 @@
 """The ``tqc-rl`` command line.
 
-Each feature module registers its own subcommands through ``add_commands(subparsers)``;
-the handler it sets with ``set_defaults(handler=...)`` receives the parsed arguments and
-returns an exit code. Bad input is reported as one line on stderr with exit code 2.
+Each feature module lists its subcommands in ``COMMANDS`` (:class:`Command`); a command's
+handler receives the parsed arguments and returns an exit code. Bad input
+(:class:`UsageError` or ``ValueError``, e.g. a bad ``key=value``) is reported as one line on
+stderr with exit code 2.
 """
 
 from __future__ import annotations
@@ -10,7 +11,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 # Modules that contribute subcommands, in the order they appear in --help.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -29,13 +31,48 @@ class UsageError(Exception):
     """Bad command-line input: printed as one line, exit code 2."""
 
 
+@dataclass(frozen=True)
+class Command:
+    """One subcommand, ``tqc-rl NAME``: its line in ``--help``, arguments and handler.
+
+    ``arguments`` adds the command's arguments to its parser (none: it takes none);
+    ``description`` is its ``tqc-rl NAME --help`` text (default: ``help``), kept as written
+    when ``raw_description``.
+    """
+
+    name: str
+    help: str
+    handler: Callable[[argparse.Namespace], int]
+    arguments: Callable[[argparse.ArgumentParser], None] | None = None
+    description: str | None = None
+    raw_description: bool = False
+
+
+def add_run_dirs(parser: argparse.ArgumentParser, output: str) -> None:
+    """The ``RUN_DIR ...`` arguments and the ``-o/--output`` file (default ``output``)."""
+    parser.add_argument("runs", nargs="+", metavar="RUN_DIR", help="runs or folders of runs")
+    parser.add_argument("-o", "--output", default=output, help=f"file to write ({output})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tqc-rl", description="Truncated Quantile Critics: training, studies, diagnostics."
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
-        importlib.import_module(name).add_commands(subparsers)
+        for command in importlib.import_module(name).COMMANDS:
+            raw = command.raw_description
+            subparser = subparsers.add_parser(
+                command.name,
+                help=command.help,
+                description=command.description or command.help,
+                formatter_class=argparse.RawDescriptionHelpFormatter
+                if raw
+                else argparse.HelpFormatter,
+            )
+            if command.arguments is not None:
+                command.arguments(subparser)
+            subparser.set_defaults(handler=command.handler)
     return parser
 
 

@@ -7,7 +7,6 @@ The training loop logs the loss outputs ``dropped_atoms_sorted`` and ``dropped_a
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from tqc_rl.train.rundir import CONFIG_FILE, METRICS_DIR
+from tqc_rl.train.rundir import METRICS_DIR, read_config
 
 SERIES = ("dropped_atoms_sorted", "dropped_atoms")
 SERIES_TITLES = {
@@ -54,12 +53,9 @@ def read_atom_log(run_dir: str | Path) -> AtomLog:
     nothing and is rejected too.
     """
     run_dir = Path(run_dir)
-    config_path = run_dir / CONFIG_FILE
-    if not config_path.is_file():
-        raise ValueError(f"{run_dir} is not a run directory (no {CONFIG_FILE})")
-    config = json.loads(config_path.read_text())
-    n_critics = config["networks"]["n_critics"]
-    drop = config["loss"]["top_quantiles_to_drop_per_net"]
+    config = read_config(run_dir)
+    n_critics = config.networks.n_critics
+    drop = config.loss.top_quantiles_to_drop_per_net
     if drop == 0:
         raise ValueError(f"{run_dir} drops no atoms (loss.top_quantiles_to_drop_per_net=0)")
     scalars = run_dir / METRICS_DIR / "scalars" / "train"

@@ -7,7 +7,7 @@ import os
 import statistics
 from pathlib import Path
 
-from tqc_rl.cli import UsageError
+from tqc_rl.cli import Command, UsageError, add_run_dirs
 from tqc_rl.diagnostics.atoms import (
     format_final_shares,
     group_atom_logs,
@@ -23,16 +23,8 @@ from tqc_rl.diagnostics.overestimation import (
 from tqc_rl.train.plotting import find_runs
 
 
-def add_commands(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``overestimation`` and ``plot-atoms``."""
-    parser = subparsers.add_parser(
-        "overestimation",
-        help="Monte-Carlo overestimation of trained agents (Appendix G, Figure 19)",
-        description="For each run's latest checkpoint: sample state-action pairs from fresh "
-        "episodes of its policy, estimate Q_MC(s, a) by rollouts from the restored MuJoCo "
-        "state and write Delta = Qhat - Q_MC (OUT.csv) and Figure 19's violins (OUT.png).",
-    )
-    parser.add_argument("runs", nargs="+", metavar="RUN_DIR", help="runs or folders of runs")
+def _overestimation_arguments(parser: argparse.ArgumentParser) -> None:
+    add_run_dirs(parser, "overestimation.png")
     parser.add_argument("--pairs", type=int, default=100, help="state-action pairs per agent")
     parser.add_argument("--rollouts", type=int, default=20, help="rollouts per pair")
     parser.add_argument("--episodes", type=int, default=10, help="episodes to draw pairs from")
@@ -45,19 +37,13 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
         help="draw pairs only from states so far from the time limit that the cut rollout "
         "misses at most this share of the value, gamma^steps_left (default 0.01)",
     )
-    parser.add_argument("-o", "--output", default="overestimation.png", help="figure to write")
-    parser.set_defaults(handler=overestimation_command)
 
-    parser = subparsers.add_parser(
-        "plot-atoms",
-        help="dropped-atom shares per critic over training (Appendix H, Figures 20 and 21)",
-    )
-    parser.add_argument("runs", nargs="+", metavar="RUN_DIR", help="runs or folders of runs")
+
+def _plot_atoms_arguments(parser: argparse.ArgumentParser) -> None:
+    add_run_dirs(parser, "dropped_atoms.png")
     parser.add_argument(
         "--window", type=int, default=100, help="smoothing window in logged points (paper: 100)"
     )
-    parser.add_argument("-o", "--output", default="dropped_atoms.png", help="figure to write")
-    parser.set_defaults(handler=plot_atoms_command)
 
 
 def _run_dirs(paths: list[str]) -> list[Path]:
@@ -105,3 +91,22 @@ def plot_atoms_command(args: argparse.Namespace) -> int:
     print(format_final_shares(groups))
     print(f"wrote {args.output}")
     return 0
+
+
+COMMANDS = (
+    Command(
+        "overestimation",
+        "Monte-Carlo overestimation of trained agents (Appendix G, Figure 19)",
+        overestimation_command,
+        _overestimation_arguments,
+        description="For each run's latest checkpoint: sample state-action pairs from fresh "
+        "episodes of its policy, estimate Q_MC(s, a) by rollouts from the restored MuJoCo "
+        "state and write Delta = Qhat - Q_MC (OUT.csv) and Figure 19's violins (OUT.png).",
+    ),
+    Command(
+        "plot-atoms",
+        "dropped-atom shares per critic over training (Appendix H, Figures 20 and 21)",
+        plot_atoms_command,
+        _plot_atoms_arguments,
+    ),
+)

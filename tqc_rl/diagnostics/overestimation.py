@@ -15,7 +15,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -31,7 +30,8 @@ from tqc_rl.diagnostics.montecarlo import (
     sample_state_actions,
 )
 from tqc_rl.diagnostics.simulator import check_mujoco
-from tqc_rl.train.config import TrainConfig, config_to_dict
+from tqc_rl.overrides import differing_keys, flatten
+from tqc_rl.train.config import TrainConfig
 from tqc_rl.train.env import make_gym_env
 from tqc_rl.train.rundir import load_agent
 
@@ -76,20 +76,11 @@ def variant_labels(configs: Sequence[TrainConfig]) -> list[str]:
     Configs that differ only in seed, device, logging, checkpoint or evaluation settings
     share a label (the recipe name when all of them do).
     """
-
-    def flatten(mapping: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-        items: dict[str, Any] = {}
-        for name, value in mapping.items():
-            if isinstance(value, dict):
-                items.update(flatten(value, f"{prefix}{name}."))
-            elif not f"{prefix}{name}".startswith(_IRRELEVANT_KEY_PREFIXES):
-                items[f"{prefix}{name}"] = value
-        return items
-
-    settings = [flatten(config_to_dict(config)) for config in configs]
-    differing = [key for key in settings[0] if len({repr(s[key]) for s in settings}) > 1]
+    differing = [key for key in differing_keys(configs)
+                 if not key.startswith(_IRRELEVANT_KEY_PREFIXES)]  # fmt: skip
     if not differing:
         return [config.recipe for config in configs]
+    settings = [flatten(config) for config in configs]
     return [", ".join(f"{key.rpartition('.')[2]}={s[key]}" for key in differing) for s in settings]
 
 

@@ -7,7 +7,7 @@ import signal
 import sys
 from pathlib import Path
 
-from tqc_rl.cli import EXIT_RUN_IN_USE, UsageError
+from tqc_rl.cli import EXIT_RUN_IN_USE, Command, UsageError
 from tqc_rl.sweep.plan import (
     check_existing,
     expand_sweep,
@@ -29,16 +29,7 @@ from tqc_rl.sweep.runner import check_resources, import_ray, init_ray, run_sweep
 from tqc_rl.train.config import parse_seeds
 
 
-def add_commands(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``sweep`` and ``sweep-status``."""
-    parser = subparsers.add_parser(
-        "sweep",
-        help="run a recipe's runs x seeds x grid values as Ray tasks (resumable)",
-        description="Run every run of RECIPE x --seeds x each combination of grid values on "
-        "Ray. key=value applies to all runs; key=[a|b|c] sweeps the values a, b and c (tuple "
-        "values keep their commas: networks.critic_cells=[64,64|256,256]). Re-launching "
-        "skips finished runs and resumes interrupted ones from their checkpoints.",
-    )
+def _sweep_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recipe", metavar="RECIPE", help="a recipe or study (tqc-rl list)")
     parser.add_argument("items", nargs="*", metavar="OVERRIDE", help="key=value or key=[a|b|c]")
     options = (
@@ -53,13 +44,6 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     )
     for flag, kind, default, text in options:
         parser.add_argument(flag, type=kind, default=default, help=text)
-    parser.set_defaults(handler=sweep_command)
-
-    parser = subparsers.add_parser(
-        "sweep-status", help="state of a sweep's runs and its score table (no Ray needed)"
-    )
-    parser.add_argument("results", metavar="RESULTS_DIR")
-    parser.set_defaults(handler=sweep_status_command)
 
 
 def sweep_command(args: argparse.Namespace) -> int:
@@ -116,3 +100,23 @@ def sweep_status_command(args: argparse.Namespace) -> int:
                 print(f"  {state:<11}  {run.run_dir}  {run_detail(run, state)}")
         print(format_table(score_table(runs)))
     return 0
+
+
+COMMANDS = (
+    Command(
+        "sweep",
+        "run a recipe's runs x seeds x grid values as Ray tasks (resumable)",
+        sweep_command,
+        _sweep_arguments,
+        description="Run every run of RECIPE x --seeds x each combination of grid values on "
+        "Ray. key=value applies to all runs; key=[a|b|c] sweeps the values a, b and c (tuple "
+        "values keep their commas: networks.critic_cells=[64,64|256,256]). Re-launching "
+        "skips finished runs and resumes interrupted ones from their checkpoints.",
+    ),
+    Command(
+        "sweep-status",
+        "state of a sweep's runs and its score table (no Ray needed)",
+        sweep_status_command,
+        lambda parser: parser.add_argument("results", metavar="RESULTS_DIR"),
+    ),
+)

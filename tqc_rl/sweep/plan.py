@@ -21,17 +21,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tqc_rl.train.config import (
-    TrainConfig,
-    apply_overrides,
-    config_from_dict,
-    config_keys,
-    config_to_dict,
-    copy_config,
-    validate_config,
-)
+from tqc_rl.overrides import differing_keys, flatten, split_override
+from tqc_rl.train.config import TrainConfig, apply_overrides, copy_config, validate_config
 from tqc_rl.train.recipes import get_recipe
-from tqc_rl.train.rundir import CONFIG_FILE
+from tqc_rl.train.rundir import config_file, read_config
 
 MANIFEST_FILE = "sweep.json"
 # Keys the sweep itself sets per launch; they may differ from a run directory's config.
@@ -56,9 +49,7 @@ def parse_grid(items: Sequence[str]) -> tuple[list[str], dict[str, list[str]]]:
     overrides: list[str] = []
     grid: dict[str, list[str]] = {}
     for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"overrides must look like key=value or key=[a|b|c], got {item!r}")
+        key, text = split_override(item, "key=value or key=[a|b|c]")
         if not (text.startswith("[") or text.endswith("]")):
             overrides.append(item)
             continue
@@ -80,13 +71,6 @@ def _format_value(value: Any) -> str:
     return ",".join(map(str, value)) if isinstance(value, (tuple, list)) else str(value)
 
 
-def _value(config: TrainConfig, key: str) -> Any:
-    data: Any = config_to_dict(config)
-    for part in key.split("."):
-        data = data[part]
-    return data
-
-
 def run_label(config: TrainConfig) -> str:
     """A run's study label, or its recipe name when it has none."""
     return config.label or config.recipe
@@ -97,12 +81,7 @@ def _differing_keys(configs: Sequence[TrainConfig]) -> set[str]:
     groups: dict[tuple[str, str], list[TrainConfig]] = {}
     for config in configs:
         groups.setdefault((run_label(config), config.env.id), []).append(config)
-    return {
-        key
-        for group in groups.values()
-        for key in config_keys(group[0])
-        if len({repr(_value(config, key)) for config in group}) > 1
-    }
+    return {key for group in groups.values() for key in differing_keys(group)}
 
 
 def expand_sweep(
@@ -120,7 +99,7 @@ def expand_sweep(
     override given together with ``seeds``, or two runs landing in the same directory.
     """
     overrides, grid = parse_grid(items)
-    if seeds is not None and any(item.partition("=")[0] == "seed" for item in items):
+    if seeds is not None and any(split_override(item)[0] == "seed" for item in items):
         raise ValueError("give the seeds either with --seeds or as a seed= override, not both")
     launch = [f"num_threads={cpus_per_run}", "logging.progress_bar=false",
               f"logging.root={results}"]  # fmt: skip
@@ -150,8 +129,9 @@ def _sweep_run(
     checked = copy_config(config)
     checked.device = "cpu"
     validate_config(checked)
-    named = [key for key in config_keys(config) if key in distinguishing and key not in PATH_KEYS]
-    variant = " ".join([run_label(config), *(f"{key}={_format_value(_value(config, key))}"
+    settings = flatten(config)
+    named = [key for key in settings if key in distinguishing and key not in PATH_KEYS]
+    variant = " ".join([run_label(config), *(f"{key}={_format_value(settings[key])}"
                                           for key in named)])  # fmt: skip
     run_dir = (
         Path(results)
@@ -165,15 +145,14 @@ def _sweep_run(
 
 def check_existing(run: SweepRun) -> None:
     """``ValueError`` if ``run.run_dir`` already holds a run of a different config."""
-    path = run.run_dir / CONFIG_FILE
-    if not path.is_file():
+    if config_file(run.run_dir) is None:
         return
-    stored = config_from_dict(json.loads(path.read_text()))
-    for key in config_keys(stored):
-        if key not in LAUNCH_KEYS and _value(stored, key) != _value(run.config, key):
+    stored, asked = flatten(read_config(run.run_dir)), flatten(run.config)
+    for key, value in stored.items():
+        if key not in LAUNCH_KEYS and value != asked[key]:
             raise ValueError(
-                f"{run.run_dir} holds a run with {key}={_format_value(_value(stored, key))}, "
-                f"this sweep asks for {_format_value(_value(run.config, key))}; "
+                f"{run.run_dir} holds a run with {key}={_format_value(value)}, "
+                f"this sweep asks for {_format_value(asked[key])}; "
                 "use another --results directory"
             )
 

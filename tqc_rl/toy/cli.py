@@ -21,12 +21,15 @@ import argparse
 import datetime
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
 import torch
 
+from tqc_rl.cli import Command
+from tqc_rl.overrides import apply_overrides, to_dict
 from tqc_rl.toy.mdp import REWARD_SHAPES, ToyMDP
 from tqc_rl.toy.methods import METHODS, PAPER_AVG_N, PAPER_MIN_N, PAPER_TQC_D, paper_configs
 from tqc_rl.toy.metrics import summarize
@@ -37,97 +40,81 @@ from tqc_rl.toy.training import ToySetup, train, train_parallel
 PRESET_SEEDS = {"full": 100, "quick": 3}
 
 
-def _int_list(text: str) -> tuple[int, ...]:
-    return tuple(int(item) for item in text.split(",") if item)
+def _check_choice(key: str, value: str, allowed: Sequence[str]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{key} must be one of {', '.join(allowed)}, got {value!r}")
 
 
-def _choice(allowed: tuple[str, ...]) -> Callable[[str], str]:
-    def parse(text: str) -> str:
-        if text not in allowed:
-            raise ValueError(f"expected one of {allowed}")
-        return text
+@dataclass
+class ToyOptions:
+    """The ``tqc-rl toy`` keys (module docstring); ``None`` is chosen when the sweep runs.
 
-    return parse
+    ``seeds`` defaults to the preset's count, ``workers`` and ``threads`` to one process
+    per core with one thread each on a CPU (one process with torch's threads elsewhere).
+    """
+
+    preset: str = "full"
+    seeds: int | None = None
+    first_seed: int = 0
+    methods: tuple[str, ...] = METHODS
+    avg_n: tuple[int, ...] = PAPER_AVG_N
+    min_n: tuple[int, ...] = PAPER_MIN_N
+    tqc_d: tuple[int, ...] = PAPER_TQC_D
+    tqc_n: int = 2
+    tqc_atoms: int = 25
+    iterations: int = ToySetup.iterations
+    lr: float = ToySetup.lr
+    reward: str = "sin"
+    device: str = "cpu"
+    member_chunk: int | None = None
+    atom_sort: str = "auto"
+    out: str = "toy_results"
+    workers: int | None = None
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        _check_choice("preset", self.preset, tuple(PRESET_SEEDS))
+        _check_choice("reward", self.reward, REWARD_SHAPES)
+        _check_choice("atom_sort", self.atom_sort, SORT_MODES)
+        for method in self.methods or ("",):
+            _check_choice("methods", method, METHODS)
+        self.methods = tuple(dict.fromkeys(self.methods))
+        for key in ("seeds", "workers", "threads"):
+            if getattr(self, key) is not None and getattr(self, key) < 1:
+                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
 
 
-def _methods(text: str) -> tuple[str, ...]:
-    methods = tuple(dict.fromkeys(text.split(",")))
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown or not methods:
-        raise ValueError(f"expected a comma-separated subset of {METHODS}")
-    return methods
-
-
-_PARSERS: dict[str, Callable[[str], object]] = {
-    "preset": _choice(tuple(PRESET_SEEDS)),
-    "seeds": int,
-    "first_seed": int,
-    "methods": _methods,
-    "avg_n": _int_list,
-    "min_n": _int_list,
-    "tqc_d": _int_list,
-    "tqc_n": int,
-    "tqc_atoms": int,
-    "iterations": int,
-    "lr": float,
-    "reward": _choice(REWARD_SHAPES),
-    "device": str,
-    "member_chunk": int,
-    "atom_sort": _choice(SORT_MODES),
-    "out": Path,
-    "workers": int,
-    "threads": int,
-}
-
-
-def parse_overrides(pairs: list[str]) -> dict[str, object]:
-    """``["key=value", ...]`` to typed values; raises ``ValueError`` (one line) on bad input."""
-    values: dict[str, object] = {}
-    for pair in pairs:
-        key, sep, text = pair.partition("=")
-        if not sep:
-            raise ValueError(f"expected key=value, got {pair!r}")
-        if key not in _PARSERS:
-            raise ValueError(f"unknown key {key!r}; known keys: {', '.join(_PARSERS)}")
-        try:
-            values[key] = _PARSERS[key](text)
-        except ValueError as error:
-            raise ValueError(f"bad value {text!r} for {key}: {error}") from None
-    return values
+def parse_overrides(pairs: Sequence[str]) -> ToyOptions:
+    """``["key=value", ...]`` as :class:`ToyOptions`; ``ValueError`` (one line) on bad input."""
+    return apply_overrides(ToyOptions(), pairs, hint=" (tqc-rl toy --help lists the keys)")
 
 
 def run_toy(args: argparse.Namespace) -> int:
     options = parse_overrides(args.overrides)
-    preset = options.get("preset", "full")
-    n_seeds = options.get("seeds", PRESET_SEEDS[preset])
-    if n_seeds < 1:
-        raise ValueError(f"seeds must be >= 1, got {n_seeds}")
-    first_seed = options.get("first_seed", 0)
-    methods = options.get("methods", METHODS)
-    setup = ToySetup(**{key: options[key] for key in ("iterations", "lr") if key in options})
-    mdp = ToyMDP(shape=options.get("reward", "sin"))
+    n_seeds = options.seeds or PRESET_SEEDS[options.preset]
+    methods = options.methods
+    setup = ToySetup(iterations=options.iterations, lr=options.lr)
+    mdp = ToyMDP(shape=options.reward)
     configs = paper_configs(
-        avg_n=options.get("avg_n", PAPER_AVG_N) if "avg" in methods else (),
-        min_n=options.get("min_n", PAPER_MIN_N) if "min" in methods else (),
-        tqc_d=options.get("tqc_d", PAPER_TQC_D) if "tqc" in methods else (),
-        tqc_n=options.get("tqc_n", 2),
-        tqc_atoms=options.get("tqc_atoms", 25),
+        avg_n=options.avg_n if "avg" in methods else (),
+        min_n=options.min_n if "min" in methods else (),
+        tqc_d=options.tqc_d if "tqc" in methods else (),
+        tqc_n=options.tqc_n,
+        tqc_atoms=options.tqc_atoms,
     )
-    out = options.get("out", Path("toy_results"))
-    device = torch.device(options.get("device", "cpu"))
-    seeds = range(first_seed, first_seed + n_seeds)
+    out = Path(options.out)
+    device = torch.device(options.device)
+    seeds = range(options.first_seed, options.first_seed + n_seeds)
     on_cpu = device.type == "cpu"
-    workers = options.get("workers", min(os.cpu_count() or 1, n_seeds) if on_cpu else 1)
-    threads = options.get("threads", 1 if workers > 1 else torch.get_num_threads())
-    if workers < 1 or threads < 1:
-        raise ValueError(f"workers and threads must be >= 1, got {workers} and {threads}")
+    workers = options.workers or (min(os.cpu_count() or 1, n_seeds) if on_cpu else 1)
+    threads = options.threads or (1 if workers > 1 else torch.get_num_threads())
     log = partial(print, file=sys.stderr, flush=True)
     train_options = {
         "mdp": mdp,
         "setup": setup,
         "device": device,
-        "member_chunk": options.get("member_chunk"),
-        "atom_sort": options.get("atom_sort", "auto"),
+        "member_chunk": options.member_chunk,
+        "atom_sort": options.atom_sort,
     }
     if workers == 1:
         torch.set_num_threads(threads)
@@ -140,10 +127,10 @@ def run_toy(args: argparse.Namespace) -> int:
     throughput = run.matmul_flops / run.wall_s / 1e9
     metadata = {
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "preset": preset,
+        "preset": options.preset,
         "seeds": list(seeds),
         "reward": mdp.shape,
-        "setup": {**vars(setup), "num_cells": list(setup.num_cells)},
+        "setup": to_dict(setup),
         "device": str(device),
         "workers": workers,
         "threads_per_worker": threads,
@@ -163,12 +150,13 @@ def run_toy(args: argparse.Namespace) -> int:
     return 0
 
 
-def add_commands(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser(
+COMMANDS = (
+    Command(
         "toy",
-        help="Appendix C toy experiment: bias/variance of AVG, MIN and TQC (Figure 4)",
+        "Appendix C toy experiment: bias/variance of AVG, MIN and TQC (Figure 4)",
+        run_toy,
+        lambda parser: parser.add_argument("overrides", nargs="*", metavar="key=value"),
         description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument("overrides", nargs="*", metavar="key=value")
-    parser.set_defaults(handler=run_toy)
+        raw_description=True,
+    ),
+)

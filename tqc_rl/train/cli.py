@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import ctypes.util
-import json
 import os
 import sys
 import warnings
@@ -18,14 +17,9 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from tqc_rl.cli import EXIT_RUN_IN_USE, EXIT_WRITE_FAILED, UsageError
-from tqc_rl.train.config import (
-    TrainConfig,
-    apply_overrides,
-    config_to_dict,
-    parse_seeds,
-    validate_config,
-)
+from tqc_rl.cli import EXIT_RUN_IN_USE, EXIT_WRITE_FAILED, Command, UsageError, add_run_dirs
+from tqc_rl.overrides import split_override, to_yaml
+from tqc_rl.train.config import TrainConfig, apply_overrides, parse_seeds, validate_config
 from tqc_rl.train.env import make_env
 from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy, evaluate_policy
 from tqc_rl.train.loop import TrainingDivergedError, TrainResult, resume, train
@@ -34,15 +28,7 @@ from tqc_rl.train.recipes import RECIPES, get_recipe
 from tqc_rl.train.rundir import RunLockedError, load_agent, load_run
 
 
-def add_commands(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``train``, ``list``, ``plot`` and ``eval``."""
-    parser = subparsers.add_parser(
-        "train",
-        help="train a recipe, or resume a run",
-        description="Train RECIPE with dotted key=value config overrides "
-        "(e.g. loss.top_quantiles_to_drop_per_net=3 total_steps=20000 seed=1 device=cuda), "
-        "or continue a run with --resume RUN_DIR [total_steps=N].",
-    )
+def _train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("items", nargs="*", metavar="RECIPE [key=value ...]")
     parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR")
     parser.add_argument(
@@ -51,28 +37,15 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
         "the other (default: the recipe's seed, or the seed= override)",
     )
     parser.add_argument(
-        "--print-config", action="store_true", help="print the resolved config(s) and exit"
+        "--print-config",
+        action="store_true",
+        help="print the resolved config(s) as YAML (a list, one item per run) and exit",
     )
-    parser.set_defaults(handler=train_command)
 
-    parser = subparsers.add_parser("list", help="list the recipes and what each reproduces")
-    parser.set_defaults(handler=list_command)
 
-    parser = subparsers.add_parser("plot", help="learning curves, mean and std over seeds")
-    parser.add_argument("runs", nargs="+", metavar="RUN_DIR", help="runs or folders of runs")
-    parser.add_argument("-o", "--output", default="curves.png", help="image file to write")
-    parser.set_defaults(handler=plot_command)
-
-    parser = subparsers.add_parser(
-        "plot-study",
-        help="a study's figure: one panel per environment, one curve per run label",
-        description="Draw STUDY's figure (see `tqc-rl list`) from its runs found under "
-        "RUN_DIR: one panel per environment, one curve per run label, returns smoothed over "
-        "--window evaluations, mean and std over seeds.",
-    )
+def _plot_study_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("study", metavar="STUDY")
-    parser.add_argument("runs", nargs="+", metavar="RUN_DIR", help="runs or folders of runs")
-    parser.add_argument("-o", "--output", default="study.png", help="image file to write")
+    add_run_dirs(parser, "study.png")
     parser.add_argument(
         "--window", type=int, default=100, help="smoothing window in evaluations (default 100)"
     )
@@ -81,9 +54,9 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
         default="*",
         help="comma-separated label patterns to draw, e.g. 'SAC *,BSAC *' (default: all)",
     )
-    parser.set_defaults(handler=plot_study_command)
 
-    parser = subparsers.add_parser("eval", help="evaluate the latest checkpoint of a run")
+
+def _eval_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run_dir", metavar="RUN_DIR")
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument(
@@ -92,7 +65,6 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
         help="also record the first evaluation episode to RUN_DIR/videos/eval.mp4 (MuJoCo "
         "environments need an OpenGL backend: docs/training.md)",
     )
-    parser.set_defaults(handler=eval_command)
 
 
 def recipe_configs(name: str, overrides: Sequence[str]) -> list[TrainConfig]:
@@ -120,7 +92,7 @@ def train_command(args: argparse.Namespace) -> int:
                 raise UsageError("--seeds starts new runs; it cannot be used with --resume")
             if args.print_config:
                 config, _ = load_run(args.resume, args.items)
-                print(json.dumps(config_to_dict(config), indent=2))
+                print(to_yaml(config), end="")
                 return 0
             return _report(resume(args.resume, args.items))
         if not args.items:
@@ -128,7 +100,7 @@ def train_command(args: argparse.Namespace) -> int:
         name, *overrides = args.items
         configs = recipe_configs(name, overrides)
         if args.seeds is not None:
-            if any(item.partition("=")[0] == "seed" for item in overrides):
+            if any(split_override(item)[0] == "seed" for item in overrides):
                 raise UsageError("give the seeds either with --seeds or as a seed= override")
             configs = [
                 apply_overrides(config, [f"seed={seed}"])
@@ -136,7 +108,7 @@ def train_command(args: argparse.Namespace) -> int:
                 for config in configs
             ]
         if args.print_config:
-            print(json.dumps([config_to_dict(config) for config in configs], indent=2))
+            print(to_yaml(configs), end="")
             return 0
         for config in configs:
             code = _report(train(config))
@@ -291,3 +263,33 @@ def _headless_gl_backend() -> str | None:
     if ctypes.util.find_library("EGL") is None and ctypes.util.find_library("OSMesa"):
         return "osmesa"
     return "egl"
+
+
+COMMANDS = (
+    Command(
+        "train",
+        "train a recipe, or resume a run",
+        train_command,
+        _train_arguments,
+        description="Train RECIPE with dotted key=value config overrides "
+        "(e.g. loss.top_quantiles_to_drop_per_net=3 total_steps=20000 seed=1 device=cuda), "
+        "or continue a run with --resume RUN_DIR [total_steps=N].",
+    ),
+    Command("list", "list the recipes and what each reproduces", list_command),
+    Command(
+        "plot",
+        "learning curves, mean and std over seeds",
+        plot_command,
+        lambda parser: add_run_dirs(parser, "curves.png"),
+    ),
+    Command(
+        "plot-study",
+        "a study's figure: one panel per environment, one curve per run label",
+        plot_study_command,
+        _plot_study_arguments,
+        description="Draw STUDY's figure (see `tqc-rl list`) from its runs found under "
+        "RUN_DIR: one panel per environment, one curve per run label, returns smoothed over "
+        "--window evaluations, mean and std over seeds.",
+    ),
+    Command("eval", "evaluate the latest checkpoint of a run", eval_command, _eval_arguments),
+)

@@ -1,17 +1,16 @@
-"""The typed training configuration, dotted ``key=value`` overrides and validation."""
+"""The typed training configuration (OmegaConf structured), its overrides and validation."""
 
 from __future__ import annotations
 
-import dataclasses
+import copy
 import difflib
-import types
-import typing
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 
+from tqc_rl import overrides
 from tqc_rl.modules import BIG_CRITIC_CELLS
 from tqc_rl.variants import parse_variant, td3_variant_name
 
@@ -150,98 +149,28 @@ class TrainConfig:
         return max(self.random_steps, self.replay.batch_size)
 
 
-def _fields(config: Any, prefix: str = "") -> Iterator[tuple[str, Any, Any]]:
-    """Yield ``(dotted_key, owner, type)`` for every leaf field of a config dataclass."""
-    hints = typing.get_type_hints(type(config))
-    for item in dataclasses.fields(config):
-        value = getattr(config, item.name)
-        key = f"{prefix}{item.name}"
-        if dataclasses.is_dataclass(value):
-            yield from _fields(value, f"{key}.")
-        else:
-            yield key, config, hints[item.name]
-
-
 def config_keys(config: TrainConfig) -> list[str]:
     """All dotted keys a config accepts, e.g. ``loss.kappa``."""
-    return [key for key, _, _ in _fields(config)]
+    return list(overrides.leaf_types(type(config)))
 
 
-def _parse_int(key: str, text: str) -> int:
-    """An integer, also written in scientific notation (``3e6``)."""
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        number = float(text)
-    except ValueError:
-        number = None
-    if number is None or not number.is_integer():
-        raise ValueError(f"{key}: expected an integer, got {text!r}")
-    return int(number)
-
-
-def _parse_bool(key: str, text: str) -> bool:
-    lowered = text.lower()
-    if lowered in ("true", "1", "yes", "on"):
-        return True
-    if lowered in ("false", "0", "no", "off"):
-        return False
-    raise ValueError(f"{key}: expected a boolean (true/false), got {text!r}")
-
-
-def parse_value(key: str, annotation: Any, text: str) -> Any:
-    """Convert ``text`` to the type ``annotation`` (int, float, bool, str, tuples, optionals)."""
-    origin = typing.get_origin(annotation)
-    if origin in (types.UnionType, typing.Union):
-        inner = [arg for arg in typing.get_args(annotation) if arg is not type(None)]
-        if text.lower() in ("none", "null"):
-            return None
-        return parse_value(key, inner[0], text)
-    if origin is tuple:
-        parts = [part.strip() for part in text.split(",") if part.strip()]
-        return tuple(_parse_int(key, part) for part in parts)
-    if annotation is bool:
-        return _parse_bool(key, text)
-    if annotation is int:
-        return _parse_int(key, text)
-    if annotation is float:
-        try:
-            return float(text)
-        except ValueError:
-            raise ValueError(f"{key}: expected a number, got {text!r}") from None
-    return text
-
-
-def apply_overrides(config: TrainConfig, overrides: Sequence[str]) -> TrainConfig:
+def apply_overrides(config: TrainConfig, items: Sequence[str]) -> TrainConfig:
     """Return a copy of ``config`` with dotted ``key=value`` overrides applied.
 
-    ``variant=NAME`` sets the values of a named variant (:func:`apply_variant`)
-    where it stands, so that later items override them. Raises ``ValueError`` for a malformed
-    item, an unknown key or variant (naming the closest) or a value of the wrong type.
+    OmegaConf converts and checks the values (:func:`tqc_rl.overrides.apply_overrides`:
+    integers also as ``3e6``, tuples ``512,512``, optional values ``none``).
+    ``variant=NAME`` sets the values of a named variant (:func:`apply_variant`) where it
+    stands, so that later items override them. Raises ``ValueError`` for a malformed item,
+    an unknown key or variant (naming the closest) or a value of the wrong type.
     """
-    config = copy_config(config)
-    leaves = {key: (owner, annotation) for key, owner, annotation in _fields(config)}
-    for item in overrides:
-        key, sep, text = item.partition("=")
-        if not sep or not key:
-            raise ValueError(f"overrides must look like key=value, got {item!r}")
-        if key == VARIANT_KEY:
-            apply_variant(config, text)
-            continue
-        if key not in leaves:
-            close = difflib.get_close_matches(key, [*leaves, VARIANT_KEY], n=1, cutoff=0.5)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ValueError(f"unknown config key {key!r}{hint}")
-        owner, annotation = leaves[key]
-        setattr(owner, key.rpartition(".")[2], parse_value(key, annotation, text))
-    return config
+    return overrides.apply_overrides(
+        config, items, {VARIANT_KEY: apply_variant}, hint=" (--print-config lists the keys)"
+    )
 
 
 def config_to_dict(config: TrainConfig) -> dict[str, Any]:
-    """Nested plain-dict form of ``config`` (JSON-serialisable)."""
-    return dataclasses.asdict(config)
+    """Nested plain-dict form of ``config`` (JSON- and YAML-serialisable)."""
+    return overrides.to_dict(config)
 
 
 def upgrade_config_dict(data: Mapping[str, Any]) -> dict[str, Any]:
@@ -266,34 +195,17 @@ def upgrade_config_dict(data: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:
-    """Inverse of :func:`config_to_dict`; unknown or missing keys raise ``ValueError``.
+    """Inverse of :func:`config_to_dict`; keys it lacks take their defaults.
 
     Configs saved by older versions are converted first (:func:`upgrade_config_dict`).
+    Raises ``ValueError`` for an unknown key or a value of the wrong type.
     """
-    data = upgrade_config_dict(data)
-    config = TrainConfig()
-    leaves = {key: (owner, annotation) for key, owner, annotation in _fields(config)}
-
-    def flatten(mapping: Mapping[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
-        for name, value in mapping.items():
-            if isinstance(value, Mapping):
-                yield from flatten(value, f"{prefix}{name}.")
-            else:
-                yield f"{prefix}{name}", value
-
-    for key, value in flatten(data):
-        if key not in leaves:
-            raise ValueError(f"unknown config key {key!r} in the saved config")
-        owner, annotation = leaves[key]
-        if typing.get_origin(annotation) is tuple:
-            value = tuple(value)
-        setattr(owner, key.rpartition(".")[2], value)
-    return config
+    return overrides.from_dict(TrainConfig, upgrade_config_dict(data), "the saved config")
 
 
 def copy_config(config: TrainConfig) -> TrainConfig:
     """A deep copy of ``config``."""
-    return config_from_dict(config_to_dict(config))
+    return copy.deepcopy(config)
 
 
 CRITIC_HIDDEN_DTYPES = {"float32": None, "bfloat16": torch.bfloat16}

@@ -52,13 +52,13 @@ from tqc_rl.train.env import (
 from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy, evaluate_policy
 from tqc_rl.train.rundir import (
     CHECKPOINT_FILE,
-    CONFIG_FILE,
     EVALUATIONS_FILE,
     METRICS_DIR,
     SUMMARY_FILE,
     hold_run,
     load_run,
     new_run_dir,
+    write_config,
 )
 
 
@@ -442,7 +442,7 @@ def train(config: TrainConfig, run_dir: str | Path | None = None) -> TrainResult
     validate_config(config)
     trainer = Trainer(config, run_dir)
     try:
-        _write_json(trainer.run_dir / CONFIG_FILE, config_to_dict(config))
+        write_config(trainer.run_dir, config)
         return trainer.run()
     finally:
         trainer.close()
@@ -458,7 +458,7 @@ def resume(run_dir: str | Path, overrides: Sequence[str] = ()) -> TrainResult:
     trainer = Trainer(config, Path(run_dir))
     try:
         trainer.load_state_dict(state)
-        _write_json(trainer.run_dir / CONFIG_FILE, config_to_dict(config))
+        write_config(trainer.run_dir, config)
         return trainer.run()
     finally:
         trainer.close()

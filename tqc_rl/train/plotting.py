@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 import fnmatch
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tqc_rl.train.config import TrainConfig, config_from_dict
+from tqc_rl.train.config import TrainConfig
 from tqc_rl.train.recipes import get_recipe
-from tqc_rl.train.rundir import CONFIG_FILE, EVALUATIONS_FILE
+from tqc_rl.train.rundir import CONFIG_FILES, EVALUATIONS_FILE, config_file, read_config
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -22,10 +21,12 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
     """Run directories named in ``paths``: each a run, or a folder holding runs."""
     runs = []
     for path in map(Path, paths):
-        if (path / CONFIG_FILE).is_file():
+        if config_file(path) is not None:
             found = [path]
+        elif path.is_dir():
+            found = sorted({p.parent for name in CONFIG_FILES for p in path.rglob(name)})
         else:
-            found = sorted(p.parent for p in path.rglob(CONFIG_FILE)) if path.is_dir() else []
+            found = []
         if not found:
             raise ValueError(f"{path} is not a run directory and holds none")
         runs.extend(found)
@@ -52,8 +53,8 @@ def plot_runs(paths: Sequence[str | Path], output: str | Path) -> dict[str, int]
 
     groups: dict[str, list[np.ndarray]] = {}
     for run_dir in find_runs(paths):
-        config = json.loads((run_dir / CONFIG_FILE).read_text())
-        label = f"{config['recipe']} ({config['env']['id']})"
+        config = read_config(run_dir)
+        label = f"{config.recipe} ({config.env.id})"
         evaluations = read_evaluations(run_dir)
         if len(evaluations):
             groups.setdefault(label, []).append(evaluations)
@@ -123,7 +124,7 @@ def plot_study(
         if any(fnmatch.fnmatchcase(config.label, pattern) for pattern in labels)
     }
     for run_dir in find_runs(paths):
-        config = config_from_dict(json.loads((run_dir / CONFIG_FILE).read_text()))
+        config = read_config(run_dir)
         key = (panel_name(config), config.label)
         evaluations = read_evaluations(run_dir)
         if config.recipe == study and key in groups and len(evaluations):

@@ -2,15 +2,17 @@
 
 A run directory holds (docs/training.md, "Run directory", has the whole list)::
 
-    config.json               the resolved config (rewritten at each resume)
+    config.yaml               the resolved config (rewritten at each resume; runs of
+                              older versions have config.json, still read)
     checkpoints/checkpoint.pt the latest checkpoint (with its .sha256)
     evaluations.csv           one line per evaluation: step,return_mean,return_std
     summary.json              the final score and timings, once the run completed
     metrics/                  the CSV or TensorBoard logger's files
     run.lock                  the lock of the process that writes it
 
-:func:`new_run_dir` creates one, :func:`hold_run` locks it, :func:`load_run` reads its
-config and checkpoint back, and :func:`load_agent` rebuilds its trained agent.
+:func:`new_run_dir` creates one, :func:`hold_run` locks it, :func:`write_config` and
+:func:`read_config` write and read its config, :func:`load_run` reads its config and
+checkpoint back, and :func:`load_agent` rebuilds its trained agent.
 """
 
 from __future__ import annotations
@@ -24,15 +26,19 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
+import yaml
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule
 
+from tqc_rl.overrides import split_override, to_yaml
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import CheckpointError, load_checkpoint
 from tqc_rl.train.config import TrainConfig, apply_overrides, config_from_dict, validate_config
 from tqc_rl.train.env import make_env
 
-CONFIG_FILE = "config.json"
+CONFIG_FILE = "config.yaml"
+JSON_CONFIG_FILE = "config.json"  # what older versions wrote; read when there is no YAML
+CONFIG_FILES = (CONFIG_FILE, JSON_CONFIG_FILE)  # in the order read_config looks for them
 CHECKPOINT_FILE = Path("checkpoints") / "checkpoint.pt"
 EVALUATIONS_FILE = "evaluations.csv"
 SUMMARY_FILE = "summary.json"
@@ -63,6 +69,40 @@ def new_run_dir(config: TrainConfig) -> Path:
         except FileExistsError:
             suffix += 1
             run_dir = base.with_name(f"{base.name}-{suffix}")
+
+
+def config_file(run_dir: str | Path) -> Path | None:
+    """The config file of ``run_dir`` (YAML, else an older run's JSON); ``None``: none."""
+    for name in CONFIG_FILES:
+        path = Path(run_dir) / name
+        if path.is_file():
+            return path
+    return None
+
+
+def write_config(run_dir: str | Path, config: TrainConfig) -> Path:
+    """Write ``config`` resolved, as YAML, to ``run_dir/config.yaml`` (atomically)."""
+    path = Path(run_dir) / CONFIG_FILE
+    partial = path.with_name(f".{path.name}.partial")
+    partial.write_text(to_yaml(config))
+    os.replace(partial, path)
+    return path
+
+
+def read_config(run_dir: str | Path) -> TrainConfig:
+    """The config a run directory records (:func:`config_file`); ``ValueError`` if none."""
+    path = config_file(run_dir)
+    if path is None:
+        raise ValueError(f"{run_dir} is not a run directory (no {CONFIG_FILE})")
+    text = path.read_text()
+    try:
+        data = json.loads(text) if path.name == JSON_CONFIG_FILE else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as error:
+        reason = " ".join(str(error).split())  # one line
+        raise ValueError(f"{path} is not valid {path.suffix[1:].upper()}: {reason}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} holds no config mapping")
+    return config_from_dict(data)
 
 
 _HELD_RUNS: set[str] = set()  # real paths of the run directories this process holds
@@ -121,7 +161,7 @@ def load_run(run_dir: str | Path, overrides: Sequence[str] = ()) -> tuple[TrainC
             f"{run_dir / CHECKPOINT_FILE} has no valid config ({error})"
         ) from None
     for item in overrides:
-        key = item.partition("=")[0]
+        key = split_override(item)[0]
         if key not in RESUME_OVERRIDABLE:
             raise ValueError(
                 f"when resuming only {', '.join(RESUME_OVERRIDABLE)} can be overridden, got {key!r}"
