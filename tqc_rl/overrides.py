@@ -2,15 +2,20 @@
 
 Every command that takes dotted ``key=value`` items (``tqc-rl train``, ``toy``, ``sweep``)
 applies them here to its config dataclass (:class:`~tqc_rl.train.config.TrainConfig`,
-:class:`~tqc_rl.toy.cli.ToyOptions`): OmegaConf converts and checks each value against the
-field's type, and its errors become one-line ``ValueError`` messages that name the key and
-what it accepts. On top of OmegaConf's own spellings (``true``/``false``/``yes``/``off``,
-``null``) an optional field takes ``none``, an integer ``3e6`` and a tuple ``512,512``.
+:class:`~tqc_rl.toy.cli.ToyOptions`), and saved configs are read back here: the dataclass's
+OmegaConf structured config (built once per class) converts and checks each value against
+its field's type, and OmegaConf's errors become one-line ``ValueError`` messages that name
+the key and what it accepts. On top of OmegaConf's own spellings (``true``/``false``/
+``yes``/``off``, ``null``) an optional field takes ``none``, an integer ``3e6`` and a tuple
+``512,512``. The values are then set on a copy of the dataclass itself, which is what the
+rest of the code uses (a whole OmegaConf config per call is slower; docs/training.md,
+"The config and overrides", has the timings and the reasons).
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import difflib
 import functools
@@ -19,8 +24,8 @@ import typing
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TypeVar
 
-from omegaconf import OmegaConf
-from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 Config = TypeVar("Config")
 NULL_WORDS = ("none", "null")
@@ -43,9 +48,15 @@ def leaf_types(cls: type) -> dict[str, Any]:
 
 
 def flatten(config: Any) -> dict[str, Any]:
-    """Dotted key -> value of every leaf field of the config dataclass ``config``."""
-    return {key: functools.reduce(getattr, key.split("."), config)
-            for key in leaf_types(type(config))}  # fmt: skip
+    """Dotted key -> value of every leaf of a config dataclass or of a nested dict."""
+    data = dataclasses.asdict(config) if dataclasses.is_dataclass(config) else config
+    leaves: dict[str, Any] = {}
+    for name, value in data.items():
+        if isinstance(value, Mapping):
+            leaves.update({f"{name}.{key}": item for key, item in flatten(value).items()})
+        else:
+            leaves[name] = value
+    return leaves
 
 
 def differing_keys(configs: Sequence[Any]) -> list[str]:
@@ -108,6 +119,28 @@ def _value(annotation: Any, text: str) -> Any:
     return _scalar(inner, text)
 
 
+@functools.cache
+def _schema(cls: type) -> DictConfig:
+    """The OmegaConf structured config of ``cls``, the type checker of its values."""
+    return OmegaConf.structured(cls)
+
+
+def _checked(cls: type, key: str, value: Any) -> Any:
+    """``value`` converted to the type of ``cls``'s field ``key`` by OmegaConf.
+
+    Raises OmegaConf's error when the field's type does not take ``value``.
+    """
+    schema = _schema(cls)
+    OmegaConf.update(schema, key, value)  # converts and validates, or raises
+    checked = OmegaConf.select(schema, key)
+    return OmegaConf.to_object(checked) if OmegaConf.is_config(checked) else checked
+
+
+def _set(config: Any, key: str, value: Any) -> None:
+    path, _, name = key.rpartition(".")
+    setattr(functools.reduce(getattr, path.split("."), config) if path else config, name, value)
+
+
 def apply_overrides(
     config: Config,
     items: Sequence[str],
@@ -117,31 +150,27 @@ def apply_overrides(
     """A copy of the config dataclass ``config`` with dotted ``key=value`` ``items`` applied.
 
     Each item sets one leaf field, in order; an ``actions`` key instead calls its function
-    with the config so far and the value (e.g. ``variant=NAME``). Raises ``ValueError``, one
-    line, for a malformed item, an unknown key (naming the closest, else adding ``hint``), a
-    value the field's type does not take, or what the dataclass itself rejects.
+    with the config so far (a copy) and the value (e.g. ``variant=NAME``). Raises
+    ``ValueError``, one line, for a malformed item, an unknown key (naming the closest, else
+    adding ``hint``), a value the field's type does not take, or what the dataclass's
+    ``__post_init__`` rejects.
     """
     actions = actions or {}
-    leaves = leaf_types(type(config))
-    node = OmegaConf.structured(config)
+    cls, leaves = type(config), leaf_types(type(config))
+    config = copy.deepcopy(config)
     for item in items:
         key, text = split_override(item)
         if key in actions:
-            node = OmegaConf.structured(actions[key](OmegaConf.to_object(node), text))
+            config = actions[key](config, text)
         elif key in leaves:
             try:
-                OmegaConf.update(node, key, _value(leaves[key], text))
+                _set(config, key, _checked(cls, key, _value(leaves[key], text)))
             except OmegaConfBaseException:
                 expected = _describe(leaves[key])
                 raise ValueError(f"{key}: expected {expected}, got {text!r}") from None
         else:
             raise unknown_key(key, [*leaves, *actions], hint)
-    return OmegaConf.to_object(node)
-
-
-def to_dict(config: Any) -> dict[str, Any]:
-    """The nested plain-dict form of the config dataclass ``config`` (tuples kept)."""
-    return OmegaConf.to_container(OmegaConf.structured(config))
+    return dataclasses.replace(config)  # runs __post_init__ on the result
 
 
 def from_dict(cls: type[Config], data: Mapping[str, Any], source: str) -> Config:
@@ -149,17 +178,25 @@ def from_dict(cls: type[Config], data: Mapping[str, Any], source: str) -> Config
 
     Raises ``ValueError`` naming ``source`` for an unknown key or a value of the wrong type.
     """
-    try:
-        return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(cls), data))
-    except ConfigKeyError as error:
-        raise ValueError(f"unknown config key {error.full_key!r} in {source}") from None
-    except OmegaConfBaseException as error:
-        reason = str(error.msg).splitlines()[0]
-        raise ValueError(f"{error.full_key or 'config'} in {source}: {reason}") from None
+    config, leaves = cls(), leaf_types(cls)
+    for key, value in flatten(data).items():
+        if key not in leaves:
+            raise ValueError(f"unknown config key {key!r} in {source}")
+        try:
+            _set(config, key, _checked(cls, key, value))
+        except OmegaConfBaseException:
+            expected = _describe(leaves[key])
+            raise ValueError(f"{key} in {source}: expected {expected}, got {value!r}") from None
+    return dataclasses.replace(config)
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """The nested plain-dict form of the config dataclass ``config`` (tuples kept)."""
+    return dataclasses.asdict(config)
 
 
 def to_yaml(configs: Any) -> str:
     """YAML of a config dataclass, or of a list of them (one list item each)."""
     if isinstance(configs, list):
         return OmegaConf.to_yaml([to_dict(config) for config in configs])
-    return OmegaConf.to_yaml(OmegaConf.structured(configs))
+    return OmegaConf.to_yaml(to_dict(configs))

@@ -76,7 +76,7 @@ def read_atom_log(run_dir: str | Path) -> AtomLog:
     return AtomLog(
         run_dir=run_dir,
         n_critics=n_critics,
-        n_quantiles=config["networks"]["n_quantiles"],
+        n_quantiles=config.networks.n_quantiles,
         drop_per_net=drop,
         steps=steps[:length],
         shares={name: values[:length] for name, values in shares.items()},
