@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import site
@@ -12,6 +11,7 @@ import sysconfig
 from pathlib import Path
 
 import pytest
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 RECIPE_FILES = sorted(p.stem for p in (ROOT / "recipes").glob("*.py") if not p.stem[0] == "_")
@@ -54,5 +54,5 @@ def test_wheel_installs_the_recipes(tmp_path: Path) -> None:
     assert sorted(line.split()[0] for line in listed) == RECIPE_FILES
     printed = _run(venv / "bin" / "tqc-rl", "train", "quick", "seed=4", "--print-config",
                    cwd=outside).stdout  # fmt: skip
-    (config,) = json.loads(printed)
+    (config,) = yaml.safe_load(printed)
     assert (config["recipe"], config["env"]["id"], config["seed"]) == ("quick", "Pendulum-v1", 4)

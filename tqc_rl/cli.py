@@ -43,7 +43,7 @@ class Command:
     name: str
     help: str
     handler: Callable[[argparse.Namespace], int]
-    arguments: Callable[[argparse.ArgumentParser], None] | None = None
+    arguments: Callable[[argparse.ArgumentParser], object] | None = None
     description: str | None = None
     raw_description: bool = False
 
