@@ -64,7 +64,7 @@ def sweep_command(args: argparse.Namespace) -> int:
     directory = write_manifest(args.results, args.recipe, runs).parent
     init_ray(args.address, args.num_cpus)
     try:
-        outcome = run_sweep(runs, args.cpus_per_run, args.gpus_per_run, args.retries,
+        outcome = run_sweep(runs, directory, args.cpus_per_run, args.gpus_per_run, args.retries,
                             args.max_concurrent, description=f"sweep {args.recipe}")  # fmt: skip
     except KeyboardInterrupt:
         print("aborted by a second signal: runs still saving resume from their last periodic "
@@ -76,9 +76,10 @@ def sweep_command(args: argparse.Namespace) -> int:
     table, plots = write_report(directory, args.recipe, read_manifest(directory), study_figure)
     print(table)
     print(f"wrote {directory / TABLE_FILE}" + "".join(f", {path}" for path in plots))
+    stopped = f", {len(outcome.stopped)} ended early for Tune" if outcome.stopped else ""
     print(f"{len(outcome.completed)} completed, {len(outcome.skipped)} already finished, "
           f"{len(outcome.failed)} failed, {len(outcome.interrupted)} left to resume, "
-          f"{len(outcome.in_use)} in use by another process")  # fmt: skip
+          f"{len(outcome.in_use)} in use by another process{stopped}")  # fmt: skip
     for run_dir, error in outcome.failed.items():
         print(f"failed: {run_dir}: {error}", file=sys.stderr)
     if outcome.signal_number is not None:
