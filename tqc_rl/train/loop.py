@@ -35,7 +35,6 @@ from tqc_rl.train.checkpoint import (
 )
 from tqc_rl.train.config import (
     TrainConfig,
-    config_to_dict,
     validate_config,
 )
 from tqc_rl.train.env import TRANSITION_KEYS, make_collector, make_env
@@ -43,7 +42,6 @@ from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy, evaluate_policy
 from tqc_rl.train.replay_store import ReplayShards
 from tqc_rl.train.rundir import (
     CHECKPOINT_FILE,
-    CONFIG_FILE,
     EVALUATIONS_FILE,
     METRICS_DIR,
     REPLAY_DIR,
@@ -51,6 +49,7 @@ from tqc_rl.train.rundir import (
     hold_run,
     load_run,
     new_run_dir,
+    write_config,
 )
 
 OnEvaluation = Callable[[int, float, float], None]  # (env step, mean return, std)
@@ -336,7 +335,7 @@ def train(
     validate_config(config)
     trainer = Trainer(config, run_dir, on_evaluation=on_evaluation)
     try:
-        _write_json(trainer.run_dir / CONFIG_FILE, config_to_dict(config))
+        write_config(trainer.run_dir, config)
         return trainer.run()
     finally:
         trainer.close()
@@ -358,7 +357,7 @@ def resume(
     trainer = Trainer(config, Path(run_dir), on_evaluation=on_evaluation)
     try:
         trainer.load_state_dict(state)
-        _write_json(trainer.run_dir / CONFIG_FILE, config_to_dict(config))
+        write_config(trainer.run_dir, config)
         return trainer.run()
     finally:
         trainer.close()
