@@ -23,7 +23,7 @@ import gymnasium
 import torch
 from sb3_contrib import TQC
 
-from bench.update_speed import PAPER, Sizes
+from bench.update_speed import PAPER, Sizes, sb3_policy_kwargs
 from tqc_rl.train.config import apply_overrides
 from tqc_rl.train.loop import Trainer
 from tqc_rl.train.recipes import get_recipe
@@ -67,11 +67,7 @@ def make_sb3(device: str, sizes: Sizes = PAPER) -> Callable[[int], None]:
         train_freq=1,
         gradient_steps=1,
         top_quantiles_to_drop_per_net=5,
-        policy_kwargs={
-            "n_critics": sizes.n_critics,
-            "n_quantiles": sizes.n_quantiles,
-            "net_arch": {"pi": list(sizes.actor_cells), "qf": list(sizes.critic_cells)},
-        },
+        policy_kwargs=sb3_policy_kwargs(sizes),
         device=device,
         seed=0,
     )

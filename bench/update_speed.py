@@ -212,6 +212,15 @@ def make_torchrl(
     return step
 
 
+def sb3_policy_kwargs(sizes: Sizes) -> dict:
+    """sb3-contrib TQC's ``policy_kwargs`` for ``sizes`` (critics, atoms, both networks)."""
+    return {
+        "n_critics": sizes.n_critics,
+        "n_quantiles": sizes.n_quantiles,
+        "net_arch": {"pi": list(sizes.actor_cells), "qf": list(sizes.critic_cells)},
+    }
+
+
 def make_sb3_contrib(
     data, updates: int, device: str = "cpu", sizes: Sizes = PAPER
 ) -> Callable[[], None]:
@@ -230,11 +239,7 @@ def make_sb3_contrib(
         tau=0.005,
         gamma=0.99,
         top_quantiles_to_drop_per_net=sizes.drop,
-        policy_kwargs={
-            "n_critics": sizes.n_critics,
-            "n_quantiles": sizes.n_quantiles,
-            "net_arch": {"pi": list(sizes.actor_cells), "qf": list(sizes.critic_cells)},
-        },
+        policy_kwargs=sb3_policy_kwargs(sizes),
         device=device,
         seed=0,
     )

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import torch
 from tensordict import TensorDict
@@ -60,3 +60,13 @@ def transition_batch(
         },
         batch_size=[batch],
     )
+
+
+def outputs_from_one_seed(losses: Sequence[torch.nn.Module], batch: TensorDict, seed: int) -> list:
+    """Each loss's output on its own copy of ``batch``, each drawn after ``manual_seed(seed)``
+    (so the actor samples the same noise in every loss)."""
+    outputs = []
+    for loss in losses:
+        torch.manual_seed(seed)
+        outputs.append(loss(batch.clone()))
+    return outputs

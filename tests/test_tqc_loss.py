@@ -6,7 +6,7 @@ import warnings
 
 import pytest
 import torch
-from helpers import transition_batch
+from helpers import outputs_from_one_seed, transition_batch
 from tensordict import TensorDict
 from torch import nn
 from torchrl.data import Bounded
@@ -69,10 +69,7 @@ def test_matches_torchrl_tqc_loss_up_to_its_factor_n():
         )
     theirs.make_value_estimator(gamma=0.9)
     batch = make_batch()
-    torch.manual_seed(5)
-    ours_out = loss(batch.clone())
-    torch.manual_seed(5)
-    theirs_out = theirs(batch.clone())
+    ours_out, theirs_out = outputs_from_one_seed((loss, theirs), batch, seed=5)
     torch.testing.assert_close(ours_out["loss_qvalue"] * N, theirs_out["loss_qvalue"])
     torch.testing.assert_close(ours_out["loss_actor"], theirs_out["loss_actor"])
 

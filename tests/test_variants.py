@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from helpers import outputs_from_one_seed
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import Tensor, nn
@@ -157,10 +158,7 @@ def test_scalar_ensemble_sac_reduces_to_torchrl_sac(n_critics: int) -> None:
     ours.make_value_estimator(gamma=0.9)
     batch = make_batch()
 
-    torch.manual_seed(1)
-    expected = reference(batch.clone())
-    torch.manual_seed(1)
-    out = ours(batch.clone())
+    expected, out = outputs_from_one_seed((reference, ours), batch, seed=1)
 
     for key in ("loss_qvalue", "loss_actor", "loss_alpha", "entropy"):
         torch.testing.assert_close(out[key], expected[key])

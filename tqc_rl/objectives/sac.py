@@ -60,11 +60,10 @@ class EnsembleSACLoss(MaxEntropyLoss):
         >>> critic = make_critic(3, 2, n_critics=2, n_quantiles=1, num_cells=(256, 256))
         >>> loss = EnsembleSACLoss(make_actor(3, spec), critic, k=0.75)  # k-SAC
         >>> _ = loss.make_value_estimator(gamma=0.99)
-        >>> batch = TensorDict({
-        ...     "observation": torch.randn(4, 3), "action": spec.rand((4,)),
-        ...     "next": {"observation": torch.randn(4, 3), "reward": torch.randn(4, 1),
-        ...              "done": torch.zeros(4, 1, dtype=torch.bool),
-        ...              "terminated": torch.zeros(4, 1, dtype=torch.bool)}}, [4])
+        >>> done = torch.zeros(4, 1, dtype=torch.bool)
+        >>> batch = TensorDict({"observation": torch.randn(4, 3), "action": spec.rand((4,)),
+        ...                     "next": {"observation": torch.randn(4, 3), "done": done,
+        ...                              "reward": torch.randn(4, 1), "terminated": done}}, [4])
         >>> sorted(k for k in loss(batch).keys() if k.startswith("loss_"))
         ['loss_actor', 'loss_alpha', 'loss_qvalue']
     """

@@ -31,6 +31,7 @@ import signal
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Protocol
 
@@ -524,43 +525,39 @@ class ReplayCheckpointer(Protocol):
     def load_state_dict(self, buffer: ReplayBuffer, state: dict[str, Any]) -> None: ...
 
 
-def run_state(
-    step: int,
-    updater: Any,
-    replay: ReplayCheckpointer,
-    buffer: ReplayBuffer,
-    collector: Collector,
-    eval_env: TransformedEnv,
-    record: RunRecord,
-) -> dict[str, Any]:
-    """A training run's checkpoint: everything needed to continue bit for bit.
+@dataclass
+class RunParts:
+    """The pieces of a run whose state its checkpoint holds, besides the step.
 
-    ``stream`` is the collector's ``state_dict`` (the env's episode in it:
-    :class:`~tqc_rl.train.env.EpisodeReplay`); ``updater`` has ``state_dict`` and
-    ``load_state_dict`` (networks, optimizers, step counters); ``replay`` saves ``buffer``
-    (shard files it writes as a side effect; commit them after the checkpoint is written).
+    ``updater`` has ``state_dict`` and ``load_state_dict`` (networks, optimizers, step
+    counters); ``replay`` saves ``buffer`` (shard files it writes as a side effect: commit
+    them after the checkpoint is written); ``collector``'s ``state_dict`` carries the env's
+    episode (:class:`~tqc_rl.train.env.EpisodeReplay`).
     """
+
+    updater: Any
+    replay: ReplayCheckpointer
+    buffer: ReplayBuffer
+    collector: Collector
+    eval_env: TransformedEnv
+    record: RunRecord
+
+
+def run_state(step: int, parts: RunParts) -> dict[str, Any]:
+    """A training run's checkpoint: everything needed to continue bit for bit."""
     return {
-        "config": config_to_dict(record.config),
+        "config": config_to_dict(parts.record.config),
         "step": step,
-        "algorithm": updater.state_dict(),
-        "replay_buffer": replay.state_dict(buffer),
-        "stream": collector.state_dict(),
-        "eval_env_rng": gym_rng_state(eval_env),
+        "algorithm": parts.updater.state_dict(),
+        "replay_buffer": parts.replay.state_dict(parts.buffer),
+        "stream": parts.collector.state_dict(),
+        "eval_env_rng": gym_rng_state(parts.eval_env),
         "rng": rng_state(),
-        **record.state_dict(),
+        **parts.record.state_dict(),
     }
 
 
-def load_run_state(
-    state: dict[str, Any],
-    updater: Any,
-    replay: ReplayCheckpointer,
-    buffer: ReplayBuffer,
-    collector: Collector,
-    eval_env: TransformedEnv,
-    record: RunRecord,
-) -> int:
+def load_run_state(state: dict[str, Any], parts: RunParts) -> int:
     """Restore :func:`run_state` into the pieces of a freshly built run; return its step.
 
     Raises :class:`CheckpointError`, before changing anything, for a checkpoint whose
@@ -572,10 +569,10 @@ def load_run_state(
             "the checkpoint was written by an older tqc_rl whose loop stepped the environment "
             "without a TorchRL collector; it can be evaluated but not resumed"
         )
-    updater.load_state_dict(state["algorithm"])
-    replay.load_state_dict(buffer, state["replay_buffer"])
-    load_collector_state(collector, state["stream"])
-    set_gym_rng_state(eval_env, state["eval_env_rng"])
-    record.load_state_dict(state)
+    parts.updater.load_state_dict(state["algorithm"])
+    parts.replay.load_state_dict(parts.buffer, state["replay_buffer"])
+    load_collector_state(parts.collector, state["stream"])
+    set_gym_rng_state(parts.eval_env, state["eval_env_rng"])
+    parts.record.load_state_dict(state)
     set_rng_state(state["rng"])
     return state["step"]

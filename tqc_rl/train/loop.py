@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import (
+    RunParts,
     RunRecord,
     load_run_state,
     run_state,
@@ -279,25 +280,16 @@ class Trainer:
     # ------------------------------------------------------------- state & files
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue bit for bit (:func:`run_state`)."""
-        parts = (
-            self.algorithm.updater,
-            self.replay_shards,
-            self.buffer,
-            self.collector,
-            self.eval_env,
-        )
-        return run_state(self.step, *parts, self.record)
+        return run_state(self.step, self._parts())
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict`; log files are cut back to their checkpointed size."""
-        parts = (
-            self.algorithm.updater,
-            self.replay_shards,
-            self.buffer,
-            self.collector,
-            self.eval_env,
-        )
-        self.step = self.checkpoint_step = load_run_state(state, *parts, self.record)
+        self.step = self.checkpoint_step = load_run_state(state, self._parts())
+
+    def _parts(self) -> RunParts:
+        updater = self.algorithm.updater
+        return RunParts(updater, self.replay_shards, self.buffer, self.collector,
+                        self.eval_env, self.record)  # fmt: skip
 
     def save_checkpoint(self) -> None:
         self._raise_if_diverged()
