@@ -106,7 +106,7 @@ def sweep_status_command(args: argparse.Namespace) -> int:
 COMMANDS = (
     Command(
         "sweep",
-        "run a recipe's runs x seeds x grid values as Ray tasks (resumable)",
+        "run a recipe's runs x seeds x grid values as Ray Tune trials (resumable)",
         sweep_command,
         _sweep_arguments,
         description="Run every run of RECIPE x --seeds x each combination of grid values on "
