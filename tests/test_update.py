@@ -5,10 +5,12 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_tqc_loss import make_batch, make_loss
+from test_tqc_loss import ACT, OBS, SPEC, make_batch, make_loss
 
 from tqc_rl.cli import main
-from tqc_rl.update import CUDAGRAPH_WARMUP, Updater, configure_tf32
+from tqc_rl.modules import make_critic, make_deterministic_actor
+from tqc_rl.objectives import QuantileTD3Loss
+from tqc_rl.update import CUDAGRAPH_WARMUP, TD3Updater, Updater, VectorizedUpdater, configure_tf32
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -112,3 +114,78 @@ def test_cuda_graph_update_matches_eager_on_cuda() -> None:
                 torch.testing.assert_close(state(graphed)[key], value, rtol=1e-3, atol=1e-4)
     finally:
         torch.set_float32_matmul_precision(previous)
+
+
+def _seed_loss(seed: int):
+    """``make_loss()`` with its networks drawn from ``seed``."""
+    loss = make_loss()
+    torch.manual_seed(seed)
+    for module in (loss.actor_network, loss.qvalue_network):
+        for layer in module.modules():
+            if hasattr(layer, "reset_parameters") and layer is not module:
+                layer.reset_parameters()
+    return loss
+
+
+def _noisy_batch(seed: int, step: int):
+    """A batch with its two reparameterisation draws, as VectorizedTrainer samples it."""
+    batch = make_batch(seed=100 * step + seed)
+    generator = torch.Generator().manual_seed(1000 + 100 * step + seed)
+    action_shape = batch["action"].shape
+    batch["next", "action_noise"] = torch.randn(action_shape, generator=generator)
+    batch["action_noise"] = torch.randn(action_shape, generator=generator)
+    return batch
+
+
+@pytest.mark.parametrize(
+    "compile", [False, pytest.param(True, marks=pytest.mark.xdist_group("compile"))]
+)
+def test_vectorized_updater_equals_one_updater_per_seed(compile: bool) -> None:
+    seeds = (0, 1, 2)
+    alone = [Updater(_seed_loss(seed)) for seed in seeds]
+    vectorized = VectorizedUpdater([Updater(_seed_loss(seed)) for seed in seeds], compile=compile)
+    for step in range(4):
+        expected = [updater.step(_noisy_batch(seed, step)) for seed, updater in zip(seeds, alone)]
+        outputs = vectorized.step(torch.stack([_noisy_batch(seed, step) for seed in seeds]))
+        assert outputs.batch_size == (len(seeds),)
+        for index, output in enumerate(expected):
+            for key in ("loss_qvalue", "loss_actor", "loss_alpha", "q_mean", "dropped_atoms"):
+                torch.testing.assert_close(outputs[index][key], output[key], atol=1e-5, rtol=1e-5)
+    for index, updater in enumerate(alone):
+        seed_state = {"loss": vectorized.losses[index].state_dict(),
+                      "optimizer": vectorized.seed_optimizer_state(index)}  # fmt: skip
+        own = updater.state_dict()
+        for key, value in own["loss"].items():
+            torch.testing.assert_close(seed_state["loss"][key], value, atol=1e-6, rtol=1e-5)
+        for param, moments in own["optimizer"]["state"].items():
+            for key, value in moments.items():
+                torch.testing.assert_close(
+                    seed_state["optimizer"]["state"][param][key], value, atol=1e-6, rtol=1e-5
+                )
+    # each seed's own actor (its collection policy) computes with its slice of the stack
+    observation = make_batch().select("observation")
+    torch.testing.assert_close(
+        vectorized.losses[1].actor_network(observation.clone())["loc"],
+        alone[1].loss.actor_network(observation.clone())["loc"],
+        atol=1e-5,
+        rtol=1e-5,
+    )
+
+
+def test_vectorized_updater_refuses_td3_and_loads_equal_steps_only() -> None:
+    td3 = QuantileTD3Loss(
+        make_deterministic_actor(OBS, SPEC, num_cells=(8,)),
+        make_critic(OBS, ACT, n_critics=2, n_quantiles=3, num_cells=(8,)),
+    )
+    with pytest.raises(ValueError, match="not TD3Updater"):
+        VectorizedUpdater([TD3Updater(td3)])
+    with pytest.raises(ValueError, match="at least one"):
+        VectorizedUpdater([])
+    ahead, behind = Updater(_seed_loss(0)), Updater(_seed_loss(1))
+    ahead.step(make_batch())
+    behind_state = Updater(_seed_loss(1))
+    behind_state.step(make_batch())
+    behind_state.step(make_batch())
+    behind.load_state_dict(behind_state.state_dict())
+    with pytest.raises(ValueError, match="different steps"):
+        VectorizedUpdater([ahead, behind])

@@ -3,11 +3,12 @@ and TD3's delayed variant."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import CudaGraphModule
+from torch import Tensor, nn
 from torchrl.objectives import LossModule, SoftUpdate
 
 from tqc_rl.objectives.td3 import QuantileTD3Loss
@@ -212,3 +213,130 @@ class TD3Updater(Updater):
     def load_state_dict(self, state: dict) -> None:
         super().load_state_dict(state)
         self.critic_steps = int(state["critic_steps"])
+
+
+class VectorizedUpdater:
+    """``S`` independent :class:`Updater` s (one per seed) applied in one batched update.
+
+    Each seed keeps its own networks, targets, temperature and Adam state; they are
+    stacked along a leading seed dimension and the loss runs once, ``torch.vmap``-ed over
+    the seeds, so every matmul is batched over seeds (the critics' ``EnsembleLinear``
+    over seeds x critics). The seeds share nothing: seed ``s``'s gradient is that of its
+    own loss, Adam and the soft target update act element by element, so each seed
+    evolves as its :class:`Updater` would alone (to floating-point reassociation).
+
+    The seeds' modules keep working on their own (a collection policy, a checkpoint):
+    after construction their parameters are views of the stacked ones. The batch holds the
+    seeds' samples, ``[S, B]``, with their reparameterisation draws under the loss's
+    ``action_noise`` key (see :meth:`step`): the loss draws nothing itself, so no seed's
+    numbers depend on the others.
+
+    Args:
+        updaters: one per seed, built alike (same loss class and sizes), not yet stepped
+            or loaded from checkpoints; an updater's Adam state (after
+            ``load_state_dict``) is carried over.
+
+    Keyword Args:
+        compile: run the batched update through ``torch.compile``.
+    """
+
+    def __init__(self, updaters: Sequence[Updater], *, compile: bool = False) -> None:
+        if not updaters:
+            raise ValueError("updaters must hold at least one Updater")
+        if any(type(updater) is not Updater for updater in updaters):
+            raise ValueError("VectorizedUpdater batches plain Updater s (not TD3Updater)")
+        self.losses = [updater.loss for updater in updaters]
+        first = updaters[0]
+        self.template = self.losses[0]
+        self.device = first.device
+        # SoftUpdate's own weight, 1 - (1 - tau), so the targets match it bit for bit
+        self.lerp_weight = 1.0 - first.target_updater.eps if first.target_updater else 0.0
+        leaves = [TensorDict.from_module(loss) for loss in self.losses]
+        self.params = torch.stack(leaves).detach().clone()
+        trainable = {id(p) for group in first.optimizer.param_groups for p in group["params"]}
+        key_of = {id(leaf): key for key, leaf in leaves[0].items(True, True)}
+        for key, leaf in leaves[0].items(True, True):
+            if id(leaf) in trainable:
+                self.params.set(key, nn.Parameter(self.params.get(key)))
+        for index, seed_leaves in enumerate(leaves):  # each seed's tensors become views
+            for key, leaf in seed_leaves.items(True, True):
+                leaf.data = self.params.get(key).data[index]
+        groups = [
+            {**{k: v for k, v in group.items() if k != "params"},
+             "params": [self.params.get(key_of[id(p)]) for p in group["params"]]}
+            for group in first.optimizer.param_groups
+        ]  # fmt: skip
+        self.optimizer = torch.optim.Adam(groups)
+        self._load_seed_optimizers([updater.optimizer for updater in updaters])
+        self.target_pairs = self._target_pairs()
+        self._compiled = torch.compile(self._update) if compile else self._update
+
+    @property
+    def n_seeds(self) -> int:
+        return len(self.losses)
+
+    def _target_pairs(self) -> tuple[list[Tensor], list[Tensor]]:
+        """(stacked target critic parameters, the stacked critic parameters they follow)."""
+        if not self.template.delay_qvalue:
+            return [], []
+        targets = self.params.get("target_qvalue_network_params")
+        sources = self.params.get("qvalue_network_params")
+        keys = list(targets.keys(True, True))
+        return [targets.get(k) for k in keys], [sources.get(k) for k in keys]
+
+    def _load_seed_optimizers(self, optimizers: Sequence[torch.optim.Optimizer]) -> None:
+        """Stack the seeds' Adam states (all empty, or all at the same step) into ours."""
+        states = [optimizer.state_dict() for optimizer in optimizers]
+        if not states[0]["state"]:
+            return
+        stacked = {}
+        for index, first in states[0]["state"].items():
+            per_seed = [state["state"][index] for state in states]
+            steps = {float(entry["step"]) for entry in per_seed}
+            if len(steps) != 1:
+                raise ValueError(f"the seeds' optimizers are at different steps: {sorted(steps)}")
+            stacked[index] = {
+                "step": first["step"],
+                **{k: torch.stack([entry[k] for entry in per_seed]) for k in first if k != "step"},
+            }
+        self.optimizer.load_state_dict({"state": stacked,
+                                        "param_groups": self.optimizer.state_dict()["param_groups"]})  # fmt: skip
+
+    def seed_optimizer_state(self, index: int) -> dict:
+        """Seed ``index``'s Adam state, in the format of its own :class:`Updater`'s."""
+        state = self.optimizer.state_dict()
+        per_seed = {
+            key: {k: v if k == "step" else v[index].clone() for k, v in entry.items()}
+            for key, entry in state["state"].items()
+        }
+        return {"state": per_seed, "param_groups": state["param_groups"]}
+
+    def _seed_loss(
+        self, params: TensorDictBase, batch: TensorDictBase
+    ) -> tuple[Tensor, TensorDict]:
+        with params.to_module(self.template):
+            out = self.template(batch)
+        return sum(value for key, value in out.items() if key.startswith("loss_")), out
+
+    def _update(self, batch: TensorDictBase) -> TensorDict:
+        totals, out = torch.vmap(self._seed_loss, (0, 0), randomness="error")(self.params, batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        totals.sum().backward()
+        self.optimizer.step()
+        if self.target_pairs[0]:
+            _eager_lerp(*self.target_pairs, self.lerp_weight)
+        return out.detach()
+
+    def step(self, batch: TensorDictBase) -> TensorDict:
+        """One update of every seed on ``batch`` ``[S, B]``; the outputs, ``[S]``, detached.
+
+        ``batch`` must hold ``action_noise`` ``[S, B, A]`` and ``("next", "action_noise")``.
+        """
+        return self._compiled(batch)
+
+
+@torch.compiler.disable
+def _eager_lerp(targets: list[Tensor], sources: list[Tensor], weight: float) -> None:
+    """The soft target update, ``target.lerp_(source, weight)``, as ``SoftUpdate`` steps it."""
+    with torch.no_grad():
+        torch._foreach_lerp_(targets, sources, weight)

@@ -21,6 +21,7 @@ from torch import Tensor
 from torch.func import functional_call
 from torchrl.data import Bounded, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import TanhNormal
 from torchrl.objectives import LossModule
 from torchrl.objectives.sac import compute_rsample_log_prob
 from torchrl.objectives.utils import ValueEstimators, default_value_kwargs
@@ -271,6 +272,20 @@ def auto_target_entropy(action_spec: TensorSpec) -> float:
     return -float(dim) + half_range.expand(action_spec.shape).log().sum().item()
 
 
+def tanh_normal_action(dist: TanhNormal, noise: Tensor) -> tuple[Tensor, Tensor]:
+    """``TanhNormal.rsample_and_log_prob`` with the standard-normal draw given.
+
+    ``noise`` ``[*B, A]``: the pre-tanh value is ``loc + scale * noise``; returns the action
+    ``[*B, A]`` and the log-prob ``[*B]`` of that pre-tanh value (exact when tanh saturates).
+    """
+    normal = dist.base_dist  # Independent(Normal(loc, scale), 1)
+    preimage = normal.mean + normal.stddev * noise
+    transform = dist.transforms[0]
+    action = transform(preimage)
+    log_det = transform.log_abs_det_jacobian(preimage, action)
+    return action, normal.log_prob(preimage) - log_det.flatten(-len(dist.event_shape)).sum(-1)
+
+
 class MaxEntropyLoss(EnsembleCriticLoss):
     """SAC-style loss: stochastic actor, learned temperature, shared forward pass.
 
@@ -295,9 +310,14 @@ class MaxEntropyLoss(EnsembleCriticLoss):
 
     @dataclass
     class _AcceptedKeys(EnsembleCriticLoss._AcceptedKeys):
-        """Configurable tensordict keys; adds ``log_prob``, written by the actor."""
+        """Configurable tensordict keys; adds ``log_prob``, written by the actor, and
+        ``action_noise``: optional standard-normal draws ``[*B, A]`` (in the batch, and
+        under ``"next"`` for the target's actions) that the reparameterised actions use
+        instead of fresh ones (:class:`~tqc_rl.update.VectorizedUpdater` draws them from
+        each seed's own generator)."""
 
         log_prob: NestedKey = "action_log_prob"
+        action_noise: NestedKey = "action_noise"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -357,13 +377,19 @@ class MaxEntropyLoss(EnsembleCriticLoss):
         return self.log_alpha.detach().exp()
 
     def _sample_action(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor]:
-        """Reparameterised action ``[*B, A]`` and its log-prob ``[*B]`` from the actor."""
+        """Reparameterised action ``[*B, A]`` and its log-prob ``[*B]`` from the actor.
+
+        The draw is ``tensordict``'s ``action_noise`` when it holds one, else fresh.
+        """
         with (
             set_exploration_type(ExplorationType.RANDOM),
             self.actor_network_params.to_module(self.actor_network),
         ):
             dist = self.actor_network.get_dist(tensordict)
-            return compute_rsample_log_prob(dist)
+            noise = tensordict.get(self.tensor_keys.action_noise, None)
+            if noise is None:
+                return compute_rsample_log_prob(dist)
+            return tanh_normal_action(dist, noise)
 
     def _temperature_loss(self, log_prob: Tensor) -> Tensor:
         """Per-sample temperature loss ``-log_alpha (log pi + target_entropy)``, ``[*B]``."""

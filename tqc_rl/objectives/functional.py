@@ -90,7 +90,9 @@ class _QuantileHuberMean(torch.autograd.Function):
         # would store with scalar instructions.
         weight = torch.add(tau[:, None] - 0.5, delta.sign(), alpha=0.5).abs_()
         slope = weight.mul_(clipped)
-        per_element = (slope * delta.sub_(clipped, alpha=0.5)).mean(dim=(-3, -2, -1))
+        # out of place: torch.compile of a vmapped loss (VectorizedUpdater) traces this
+        # forward with autograd, which an in-place update of delta would break
+        per_element = (slope * torch.sub(delta, clipped, alpha=0.5)).mean(dim=(-3, -2, -1))
         count = delta.shape[-3] * delta.shape[-2] * delta.shape[-1]
         return per_element, slope.sum(dim=-1) / count
 
@@ -152,8 +154,8 @@ def truncate_atoms(
             return kept
         owner = torch.div(order[..., n_kept:], n_atoms, rounding_mode="floor")
         counts = torch.zeros(*atoms.shape[:-1], dtype=torch.long, device=atoms.device)
-        counts.scatter_add_(-1, owner, torch.ones_like(owner))
-        return kept, counts
+        # out of place, so that it also runs under vmap (seed-vectorised training)
+        return kept, counts.scatter_add(-1, owner, torch.ones_like(owner))
     per_critic = atoms.sort(dim=-1).values[..., : n_atoms - drop_per_net]
     kept = per_critic.flatten(-2).sort(dim=-1).values
     if not return_dropped_counts:

@@ -26,15 +26,28 @@ from tqc_rl.train.loop import TrainingDivergedError, TrainResult, resume, train
 from tqc_rl.train.plotting import plot_runs, plot_study
 from tqc_rl.train.recipes import RECIPES, get_recipe
 from tqc_rl.train.rundir import RunLockedError, disk_space_warning, load_agent, load_run
+from tqc_rl.train.vectorized import check_vectorizable, resume_vectorized, train_vectorized
 
 
 def _train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("items", nargs="*", metavar="RECIPE [key=value ...]")
-    parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR")
+    parser.add_argument(
+        "--resume",
+        action="append",
+        metavar="RUN_DIR",
+        help="continue the run in RUN_DIR; repeated (--resume A --resume B: the seeds of a "
+        "--vectorize run), the runs continue together in one process",
+    )
     parser.add_argument(
         "--seeds",
         help="run every config of RECIPE with each seed, e.g. 0-9 or 0,3,7, one seed after "
         "the other (default: the recipe's seed, or the seed= override)",
+    )
+    parser.add_argument(
+        "--vectorize",
+        action="store_true",
+        help="with --seeds: train the seeds of each config together in one process, their "
+        "updates batched (algorithms tqc and sac); each seed still gets its own run directory",
     )
     parser.add_argument(
         "--print-config",
@@ -76,44 +89,61 @@ def recipe_configs(name: str, overrides: Sequence[str]) -> list[TrainConfig]:
     return configs
 
 
-def _report(result: TrainResult) -> int:
-    score = "-" if result.final_score is None else f"{result.final_score:.1f}"
-    print(f"{result.status} at env step {result.step}: final score {score}, run {result.run_dir}")
-    if result.status == "interrupted":
-        print(f"resume with: tqc-rl train --resume {result.run_dir}")
-        return 128 + result.signal_number
+def _report(*results: TrainResult) -> int:
+    """Print how the runs (one, or the seeds of a vectorized run) ended; the exit code."""
+    for result in results:
+        score = "-" if result.final_score is None else f"{result.final_score:.1f}"
+        print(f"{result.status} at env step {result.step}: final score {score}, "
+              f"run {result.run_dir}")  # fmt: skip
+    interrupted = [result for result in results if result.status == "interrupted"]
+    if interrupted:
+        dirs = " ".join(f"--resume {result.run_dir}" for result in results)
+        print(f"resume with: tqc-rl train {dirs}")
+        return 128 + interrupted[0].signal_number
     return 0
 
 
 def train_command(args: argparse.Namespace) -> int:
     try:
         if args.resume is not None:
-            if args.seeds is not None:
-                raise UsageError("--seeds starts new runs; it cannot be used with --resume")
+            if args.seeds is not None or args.vectorize:
+                raise UsageError("--seeds and --vectorize start new runs; not with --resume")
             if args.print_config:
-                config, _ = load_run(args.resume, args.items)
-                print(to_yaml(config), end="")
+                configs = [load_run(run_dir, args.items)[0] for run_dir in args.resume]
+                print(to_yaml(configs[0] if len(configs) == 1 else configs), end="")
                 return 0
-            return _report(resume(args.resume, args.items))
+            if len(args.resume) > 1:
+                return _report(*resume_vectorized(args.resume, args.items))
+            return _report(resume(args.resume[0], args.items))
         if not args.items:
             raise UsageError("give a RECIPE (see `tqc-rl list`) or --resume RUN_DIR")
         name, *overrides = args.items
         configs = recipe_configs(name, overrides)
+        if args.vectorize and args.seeds is None:
+            raise UsageError("--vectorize needs --seeds, e.g. --seeds 0-7 --vectorize")
+        groups = [[config] for config in configs]  # the runs of one process each
         if args.seeds is not None:
             if any(split_override(item)[0] == "seed" for item in overrides):
                 raise UsageError("give the seeds either with --seeds or as a seed= override")
-            configs = [
-                apply_overrides(config, [f"seed={seed}"])
+            by_seed = [  # one row per seed, in the recipe's order of configs
+                [apply_overrides(config, [f"seed={seed}"]) for config in configs]
                 for seed in parse_seeds(args.seeds)
-                for config in configs
             ]
+            if args.vectorize:  # one process per config, all its seeds
+                groups = [list(seeds_of_config) for seeds_of_config in zip(*by_seed)]
+                for group in groups:
+                    check_vectorizable(group)
+            else:
+                groups = [[config] for row in by_seed for config in row]
         if args.print_config:
-            print(to_yaml(configs), end="")
+            print(to_yaml([config for group in groups for config in group]), end="")
             return 0
-        for config in configs:
-            if warning := disk_space_warning(config):
-                print(f"tqc-rl train: warning: {warning}", file=sys.stderr)
-            code = _report(train(config))
+        for group in groups:
+            for config in group:
+                if warning := disk_space_warning(config):
+                    print(f"tqc-rl train: warning: {warning}", file=sys.stderr)
+            results = train_vectorized(group) if args.vectorize else [train(group[0])]
+            code = _report(*results)
             if code:
                 return code
         return 0

@@ -15,7 +15,7 @@ import json
 import signal
 import threading
 from collections.abc import Callable, Sequence
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -79,6 +79,46 @@ class TrainResult:
     step: int
     final_score: float | None
     signal_number: int | None = None
+
+
+def install_stop_handlers(request_stop: Callable[[int], None]) -> dict[int, Any]:
+    """Route SIGINT and SIGTERM to ``request_stop(signum)``; return the previous handlers.
+
+    Nothing is installed off the main thread (a sweep worker): ``{}``.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {
+        signum: signal.signal(signum, lambda signum, frame: request_stop(signum))
+        for signum in (signal.SIGINT, signal.SIGTERM)
+    }
+
+
+@contextmanager
+def training_session(trainers: Sequence[Trainer], request_stop: Callable[[int], None]):
+    """While ``trainers`` train: stop handlers, one progress bar, their wall clocks.
+
+    Yields the ``tqdm`` bar, counting the env steps of all trainers together.
+    """
+    config = trainers[0].config
+    previous_handlers = install_stop_handlers(request_stop)
+    bar = tqdm(
+        total=config.total_steps * len(trainers),
+        initial=sum(trainer.step for trainer in trainers),
+        unit="step",
+        dynamic_ncols=True,
+        disable=not config.logging.progress_bar,
+    )
+    for trainer in trainers:
+        trainer.record.start_clock(trainer.step, trainer.updates)
+    try:
+        yield bar
+    finally:
+        for trainer in trainers:
+            trainer.record.advance_wall_time()
+        bar.close()
+        for signum, handler in previous_handlers.items():
+            signal.signal(signum, handler)
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
@@ -161,47 +201,58 @@ class Trainer:
         """
         config = self.config
         end = config.total_steps if until is None else min(until, config.total_steps)
-        previous_handlers = self._install_signal_handlers()
-        bar = tqdm(
-            total=config.total_steps,
-            initial=self.step,
-            unit="step",
-            dynamic_ncols=True,
-            disable=not config.logging.progress_bar,
-        )
-        self.record.start_clock(self.step, self.updates)
-        try:
-            while self.step < end and self._stop_signal is None:
+        with training_session([self], self.request_stop) as bar:
+            while self.step < end and not self.stop_requested:
                 self._iterate(bar)
-        finally:
-            self.record.advance_wall_time()
-            bar.close()
-            for signum, handler in previous_handlers.items():
-                signal.signal(signum, handler)
+        return self.finish()
+
+    def finish(self) -> TrainResult:
+        """After the loop: checkpoint and report it interrupted, completed or paused."""
         if self._stop_signal is not None:
             self.save_checkpoint()
             return self._result("interrupted")
-        if self.step >= config.total_steps:
+        if self.step >= self.config.total_steps:
             self.save_checkpoint()
             _write_json(self.run_dir / SUMMARY_FILE, self.record.summary(self.step))
             return self._result("completed")
-        self._raise_if_diverged()
+        self.raise_if_diverged()
         return self._result("paused")
 
     def _iterate(self, bar: tqdm) -> None:
         """One env step, one gradient update (after ``learning_starts``), and bookkeeping."""
-        config = self.config
+        if not self.collect(bar):
+            return
+        if self.updating:
+            # loss, backward, optimizer steps and the target networks' soft update
+            outputs = self.algorithm.updater.step(self.buffer.sample())
+            self.record.add_metrics(self.step, outputs)
+        self.after_step(bar)
+
+    @property
+    def updating(self) -> bool:
+        """Whether the env step just taken is followed by a gradient update."""
+        return self.step >= self.config.learning_starts
+
+    def collect(self, bar: tqdm) -> bool:
+        """Take one env step and store it; ``False`` when a non-finite step was dropped."""
         batch = self.collector.next()  # act (uniformly for the first random_steps), step
         if not self._is_finite(batch):
-            return
+            return False
         self.buffer.extend(batch.reshape(-1).select(*TRANSITION_KEYS))
         self.step += 1
         bar.update(1)
         self.record.log_episodes(batch, self.step)
-        if self.step >= config.learning_starts:
-            # loss, backward, optimizer steps and the target networks' soft update
-            outputs = self.algorithm.updater.step(self.buffer.sample())
-            self.record.add_metrics(self.step, outputs)
+        return True
+
+    def boundary_due(self) -> bool:
+        """Whether :meth:`after_step` logs, evaluates or checkpoints at this step."""
+        config = self.config
+        intervals = (config.logging.interval, config.eval.interval, config.checkpoint.interval)
+        return any(self.step % interval == 0 for interval in intervals)
+
+    def after_step(self, bar: tqdm) -> None:
+        """Log, evaluate and checkpoint when this step is on their intervals."""
+        config = self.config
         if self.step % config.logging.interval == 0:
             self._log_training(bar)
         if self.step % config.eval.interval == 0:
@@ -235,7 +286,7 @@ class Trainer:
             return "no checkpoint had been saved yet"
         return f"the last good checkpoint is {self.checkpoint_path} (env step {step})"
 
-    def _raise_if_diverged(self) -> None:
+    def raise_if_diverged(self) -> None:
         """Stop on a non-finite loss output since the last log, before anything is written.
 
         Called before every log, evaluation and checkpoint, so a diverged run never
@@ -249,7 +300,7 @@ class Trainer:
             )
 
     def _log_training(self, bar: tqdm) -> None:
-        self._raise_if_diverged()
+        self.raise_if_diverged()
         steps_per_s, updates_per_s = self.record.log_metrics(self.step, self.updates)
         evaluations = self.record.evaluations
         last_eval = f"{evaluations[-1][1]:.1f}" if evaluations else "-"
@@ -257,7 +308,7 @@ class Trainer:
                         eval=last_eval, refresh=False)  # fmt: skip
 
     def _evaluate(self, bar: tqdm) -> None:
-        self._raise_if_diverged()
+        self.raise_if_diverged()
         returns = evaluate_policy(
             self.eval_env, self.algorithm.policy, self.config.eval.episodes, self.device
         )
@@ -265,17 +316,13 @@ class Trainer:
         self.record.add_evaluation(self.step, mean, std)
         bar.set_postfix(eval=f"{mean:.1f}", refresh=False)
 
-    def _install_signal_handlers(self) -> dict[int, Any]:
-        if threading.current_thread() is not threading.main_thread():
-            return {}
+    def request_stop(self, signum: int) -> None:
+        """Stop after the current iteration, with a checkpoint (SIGINT and SIGTERM do this)."""
+        self._stop_signal = signum
 
-        def request_stop(signum: int, frame: Any) -> None:
-            self._stop_signal = signum
-
-        return {
-            signum: signal.signal(signum, request_stop)
-            for signum in (signal.SIGINT, signal.SIGTERM)
-        }
+    @property
+    def stop_requested(self) -> bool:
+        return self._stop_signal is not None
 
     # ------------------------------------------------------------- state & files
     def state_dict(self) -> dict[str, Any]:
@@ -292,7 +339,7 @@ class Trainer:
                         self.eval_env, self.record)  # fmt: skip
 
     def save_checkpoint(self) -> None:
-        self._raise_if_diverged()
+        self.raise_if_diverged()
         self.record.advance_wall_time()
         save_checkpoint(self.checkpoint_path, self.state_dict())
         self.replay_shards.commit()

@@ -1,0 +1,131 @@
+"""Seeds vectorized in one process: each seed is the run it would be alone, and resumes exactly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from helpers import tiny_run
+from test_train_resume import assert_same_state, logged_metrics, stored_replay, tiny_config
+
+from tqc_rl.cli import main
+from tqc_rl.train import train
+from tqc_rl.train.checkpoint import load_checkpoint
+from tqc_rl.train.rundir import CHECKPOINT_FILE, load_agent, read_config
+from tqc_rl.train.vectorized import check_vectorizable, resume_vectorized, train_vectorized
+
+STEPS = 80  # updates start at the batch size, 32: 49 updates
+
+
+def seed_configs(root: Path, seeds, *extra: str):
+    common = (f"total_steps={STEPS}", "eval.interval=40", "checkpoint.interval=40")
+    return [tiny_config(root, f"seed={seed}", *common, *extra) for seed in seeds]
+
+
+@pytest.fixture(scope="module")
+def four_seeds(tmp_path_factory) -> list[Path]:
+    """Seeds 0-3 trained together for ``STEPS`` env steps."""
+    root = tmp_path_factory.mktemp("vectorized")
+    results = train_vectorized(seed_configs(root, range(4)))
+    assert [r.status for r in results] == ["completed"] * 4
+    return [result.run_dir for result in results]
+
+
+def test_seed_3_of_four_is_seed_3_alone(four_seeds: list[Path], tmp_path: Path) -> None:
+    """Same RNG streams whatever runs beside it: the same transitions, updates, evaluations."""
+    alone = train(seed_configs(tmp_path, [3])[0]).run_dir
+    vectorized = four_seeds[3]
+    assert read_config(vectorized).seed == read_config(alone).seed == 3
+    ours, theirs = stored_replay(vectorized), stored_replay(alone)
+    assert len(ours) == len(theirs) == STEPS
+    first = theirs.storage[:32]  # collected by the initial actor, before any update
+    assert_same_state(ours.storage[:32].to_dict(), first.to_dict(), "first transitions")
+    for key, value in theirs.storage[:STEPS].items(True, True):
+        torch.testing.assert_close(ours.storage[:STEPS][key], value, atol=1e-4, rtol=1e-4)
+    a, b = load_checkpoint(vectorized / CHECKPOINT_FILE), load_checkpoint(alone / CHECKPOINT_FILE)
+    for key, value in b["algorithm"]["loss"].items():
+        torch.testing.assert_close(a["algorithm"]["loss"][key], value, atol=1e-5, rtol=1e-4)
+    for param, moments in b["algorithm"]["optimizer"]["state"].items():
+        for key, value in moments.items():
+            torch.testing.assert_close(
+                a["algorithm"]["optimizer"]["state"][param][key], value, atol=1e-5, rtol=1e-4
+            )
+    assert len(b["evaluations"]) == 2
+    torch.testing.assert_close(torch.tensor(a["evaluations"]), torch.tensor(b["evaluations"]))
+    # the seeds differ from each other (independent draws), and a seed's checkpoint holds
+    # only its own tensors, not views of the stack
+    other = load_checkpoint(four_seeds[2] / CHECKPOINT_FILE)["algorithm"]["loss"]
+    for key, value in a["algorithm"]["loss"].items():
+        assert value.untyped_storage().nbytes() == value.numel() * value.element_size(), key
+        if value.numel() > 1:
+            assert not torch.equal(value, other[key]), key
+
+
+def test_a_vectorized_seed_is_a_single_seed_run_dir(four_seeds: list[Path]) -> None:
+    for seed, run_dir in enumerate(four_seeds):
+        assert read_config(run_dir).seed == seed
+        agent = load_agent(run_dir)  # what tqc-rl eval reads
+        assert agent.step == STEPS
+
+
+def test_vectorized_resume_is_bitwise_identical(four_seeds: list[Path], tmp_path: Path) -> None:
+    """Seeds 1 and 3: half the steps, then resumed together; against the straight run."""
+    straight = train_vectorized(seed_configs(tmp_path / "straight", (1, 3)))
+    half = train_vectorized(seed_configs(tmp_path / "half", (1, 3), f"total_steps={STEPS // 2}"))
+    assert {r.step for r in half} == {STEPS // 2}
+    resumed = resume_vectorized([r.run_dir for r in half], [f"total_steps={STEPS}"])
+    assert [r.status for r in resumed] == ["completed"] * 2
+    for ours, theirs in zip(resumed, straight):
+        a = load_checkpoint(ours.run_dir / CHECKPOINT_FILE)
+        b = load_checkpoint(theirs.run_dir / CHECKPOINT_FILE)
+        for part in ("algorithm", "replay_buffer", "stream", "eval_env_rng", "rng", "evaluations"):
+            assert_same_state(a[part], b[part], part)
+        assert logged_metrics(ours.run_dir) == logged_metrics(theirs.run_dir)
+    # S-independence of the batched update itself: seed 3 of (1, 3) is seed 3 of (0-3)
+    torch.testing.assert_close(
+        load_checkpoint(straight[1].run_dir / CHECKPOINT_FILE)["algorithm"]["loss"],
+        load_checkpoint(four_seeds[3] / CHECKPOINT_FILE)["algorithm"]["loss"],
+        atol=1e-5,
+        rtol=1e-4,
+    )
+
+
+def test_check_vectorizable_names_what_is_wrong(tmp_path: Path) -> None:
+    configs = seed_configs(tmp_path, (0, 1))
+    check_vectorizable(configs)
+    with pytest.raises(ValueError, match="algorithm='td3'.*allowed: tqc, sac"):
+        check_vectorizable(seed_configs(tmp_path, (0, 1), "algorithm=td3"))
+    with pytest.raises(ValueError, match="except seed"):
+        check_vectorizable([configs[0], tiny_config(tmp_path, "seed=1", "loss.kappa=2.0")])
+    with pytest.raises(ValueError, match="distinct"):
+        check_vectorizable([configs[0], configs[0]])
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        (["--vectorize"], "--vectorize needs --seeds"),
+        (["algorithm=td3", "--seeds", "0,1", "--vectorize"], "algorithm='td3'"),
+    ],
+)
+def test_cli_vectorize_bad_input_is_one_line_exit_2(
+    arguments: list[str], message: str, tmp_path: Path, capsys
+) -> None:
+    code = main(["train", "quick", f"logging.root={tmp_path}", *arguments])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1
+    assert not any(tmp_path.iterdir())
+
+
+def test_cli_trains_seeds_vectorized_and_resumes_them(tmp_path: Path, capsys) -> None:
+    changes = {"total_steps": 40, "eval.interval": 20, "checkpoint.interval": 20}
+    overrides = [f"logging.root={tmp_path}", *tiny_run(changes)]
+    assert main(["train", "quick", *overrides, "--seeds", "4,5", "--vectorize"]) == 0
+    out = capsys.readouterr().out
+    run_dirs = sorted(p for p in (tmp_path / "quick").iterdir())
+    assert [read_config(d).seed for d in run_dirs] == [4, 5]
+    assert out.count("completed at env step 40") == 2
+    resume = [arg for d in run_dirs for arg in ("--resume", str(d))]
+    assert main(["train", *resume, "total_steps=60"]) == 0
+    assert capsys.readouterr().out.count("completed at env step 60") == 2

@@ -1,0 +1,223 @@
+"""Many seeds in one process: ``S`` training runs whose updates are one batched update.
+
+:class:`VectorizedTrainer` holds one :class:`~tqc_rl.train.loop.Trainer` per seed (its
+env, collector, replay buffer, evaluation env, run directory, logs and checkpoints, the
+same as a single-seed run's) and replaces their ``S`` updates by one
+:class:`~tqc_rl.update.VectorizedUpdater` step over the stacked networks.
+
+Each seed draws every random number (exploration, replay sampling, the update's
+reparameterisation noise) from its own generator state, swapped into torch, numpy and
+Python's global generators while that seed works (:class:`SeedStream`), in the order its
+single-seed run draws them: seed ``s`` of a vectorized run collects what ``tqc-rl train
+seed=s`` collects and updates as it does (to floating-point reassociation of the batched
+matmuls; ``optim.compile=false``, as a compiled update draws its noise in-graph), whatever
+other seeds run with it. A seed's checkpoint is a single-seed checkpoint: ``tqc-rl eval``
+reads it, and ``resume_vectorized`` continues the seeds together, exactly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tqdm import tqdm
+
+from tqc_rl.train.checkpoint import rng_state, set_rng_state
+from tqc_rl.train.config import TrainConfig, config_to_dict, validate_config
+from tqc_rl.train.loop import Trainer, TrainResult, training_session
+from tqc_rl.train.rundir import load_run, write_config
+from tqc_rl.update import Updater, VectorizedUpdater
+
+VECTORIZABLE_ALGORITHMS = ("tqc", "sac")
+
+
+class SeedStream:
+    """One seed's global-generator states, swapped in by ``with stream:`` and saved on exit.
+
+    Captures the current states at construction (after that seed's ``Trainer`` seeded
+    and built everything, or loaded its checkpoint).
+    """
+
+    def __init__(self) -> None:
+        self.state = rng_state()
+
+    def __enter__(self) -> SeedStream:
+        set_rng_state(self.state)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.state = rng_state()
+
+
+class SeedUpdater:
+    """Seed ``index``'s view of a :class:`~tqc_rl.update.VectorizedUpdater`, for its
+    checkpoint: ``state_dict()`` is that of the seed's own :class:`~tqc_rl.update.Updater`
+    (its networks, copied out of the stacked ones, and its slice of the Adam state)."""
+
+    def __init__(self, updater: VectorizedUpdater, index: int) -> None:
+        self.vectorized, self.index = updater, index
+        self.loss = updater.losses[index]
+
+    def state_dict(self) -> dict:
+        loss_state = {key: value.clone() for key, value in self.loss.state_dict().items()}
+        return {"loss": loss_state, "optimizer": self.vectorized.seed_optimizer_state(self.index)}
+
+
+def check_vectorizable(configs: Sequence[TrainConfig]) -> None:
+    """Raise ``ValueError`` unless ``configs`` differ only by distinct seeds of one algorithm
+    that :class:`~tqc_rl.update.VectorizedUpdater` batches."""
+    if not configs:
+        raise ValueError("vectorized training needs at least one config")
+    first = configs[0]
+    if first.algorithm not in VECTORIZABLE_ALGORITHMS:
+        raise ValueError(
+            f"algorithm={first.algorithm!r} cannot train seeds vectorized; "
+            f"allowed: {', '.join(VECTORIZABLE_ALGORITHMS)}"
+        )
+    reference = {**config_to_dict(first), "seed": None}
+    for config in configs:
+        validate_config(config)
+        if {**config_to_dict(config), "seed": None} != reference:
+            raise ValueError(
+                "vectorized seeds must share every config value except seed; "
+                f"seed {config.seed}'s config differs from seed {first.seed}'s"
+            )
+    seeds = [config.seed for config in configs]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"vectorized seeds must be distinct, got {seeds}")
+
+
+class VectorizedTrainer:
+    """``S`` single-seed :class:`~tqc_rl.train.loop.Trainer` s with one batched update.
+
+    Args:
+        configs: one per seed, equal except ``seed`` (:func:`check_vectorizable`).
+        run_dirs: the seeds' run directories; ``None``: a new one each.
+        states: the seeds' checkpoints to continue from (all at one env step), or ``None``.
+
+    Every seed takes its env step, then the ``S`` updates run as one
+    :class:`~tqc_rl.update.VectorizedUpdater` step, then every seed logs, evaluates and
+    checkpoints as its single-seed run would. SIGINT and SIGTERM checkpoint every seed.
+    A non-finite loss in any seed stops them all before any checkpoint is written, so the
+    seeds' checkpoints stay at one step.
+    """
+
+    def __init__(
+        self,
+        configs: Sequence[TrainConfig],
+        run_dirs: Sequence[Path | None] | None = None,
+        states: Sequence[dict[str, Any]] | None = None,
+    ) -> None:
+        check_vectorizable(configs)
+        run_dirs = [None] * len(configs) if run_dirs is None else list(run_dirs)
+        if states is not None and len({state["step"] for state in states}) != 1:
+            steps = sorted(state["step"] for state in states)
+            raise ValueError(f"the seeds' checkpoints are at different env steps: {steps}")
+        self.trainers: list[Trainer] = []
+        self.streams: list[SeedStream] = []
+        try:
+            for index, (config, run_dir) in enumerate(zip(configs, run_dirs, strict=True)):
+                trainer = Trainer(config, run_dir)  # seeds the global generators, builds
+                self.trainers.append(trainer)
+                if states is not None:
+                    trainer.load_state_dict(states[index])
+                self.streams.append(SeedStream())
+            updaters: list[Updater] = [t.algorithm.updater for t in self.trainers]
+            self.updater = VectorizedUpdater(updaters, compile=configs[0].optim.compile)
+        except BaseException:
+            self.close()
+            raise
+        self.noise_keys = updaters[0].loss.tensor_keys.action_noise
+        self.action_dim = self.trainers[0].env.action_spec.shape[-1]
+        for index, trainer in enumerate(self.trainers):
+            view = SeedUpdater(self.updater, index)
+            trainer.algorithm = trainer.algorithm._replace(updater=view)
+
+    @property
+    def run_dirs(self) -> list[Path]:
+        return [trainer.run_dir for trainer in self.trainers]
+
+    def request_stop(self, signum: int) -> None:
+        for trainer in self.trainers:
+            trainer.request_stop(signum)
+
+    def run(self, until: int | None = None) -> list[TrainResult]:
+        """Train every seed until env step ``until`` (default ``total_steps``) or a signal."""
+        config = self.trainers[0].config
+        end = config.total_steps if until is None else min(until, config.total_steps)
+        with training_session(self.trainers, self.request_stop) as bar:
+            while self.trainers[0].step < end and not self.trainers[0].stop_requested:
+                self._iterate(bar)
+        if self.trainers[0].stop_requested or self.trainers[0].step >= config.total_steps:
+            self._raise_if_any_diverged()
+        results = []
+        for trainer, stream in zip(self.trainers, self.streams):
+            with stream:
+                results.append(trainer.finish())
+        return results
+
+    def _iterate(self, bar: tqdm) -> None:
+        samples = []
+        for trainer, stream in zip(self.trainers, self.streams):
+            with stream:
+                while not trainer.collect(bar):  # a dropped non-finite step: step again
+                    pass
+                if trainer.updating:
+                    samples.append(self._sample(trainer))
+        if samples:
+            outputs = self.updater.step(torch.stack(samples))
+            for trainer, output in zip(self.trainers, outputs.unbind(0)):
+                trainer.record.add_metrics(trainer.step, output)
+        if self.trainers[0].boundary_due():
+            self._raise_if_any_diverged()
+            for trainer, stream in zip(self.trainers, self.streams):
+                with stream:
+                    trainer.after_step(bar)
+
+    def _sample(self, trainer: Trainer) -> TensorDictBase:
+        """A replay batch ``[B]`` and its noise draws, in the order the loss would draw them
+        (the target's actions first)."""
+        batch = trainer.buffer.sample()
+        shape, device = (*batch.batch_size, self.action_dim), batch.device
+        batch.set(("next", self.noise_keys), torch.randn(shape, device=device))
+        batch.set(self.noise_keys, torch.randn(shape, device=device))
+        return batch
+
+    def _raise_if_any_diverged(self) -> None:
+        for trainer in self.trainers:
+            trainer.raise_if_diverged()
+
+    def close(self) -> None:
+        for trainer in self.trainers:
+            trainer.close()
+
+
+def train_vectorized(configs: Sequence[TrainConfig]) -> list[TrainResult]:
+    """Train the seeds of ``configs`` (equal but for ``seed``) in one process, each in a new
+    run directory."""
+    trainer = VectorizedTrainer(configs)
+    try:
+        for seed_trainer in trainer.trainers:
+            write_config(seed_trainer.run_dir, seed_trainer.config)
+        return trainer.run()
+    finally:
+        trainer.close()
+
+
+def resume_vectorized(
+    run_dirs: Sequence[str | Path], overrides: Sequence[str] = ()
+) -> list[TrainResult]:
+    """Continue the seeds' runs in ``run_dirs`` together from their checkpoints (all at one
+    env step; ``overrides`` as in :func:`~tqc_rl.train.loop.resume`)."""
+    loaded = [load_run(run_dir, overrides) for run_dir in run_dirs]
+    configs = [config for config, _ in loaded]
+    trainer = VectorizedTrainer(configs, [Path(d) for d in run_dirs], [s for _, s in loaded])
+    try:
+        for seed_trainer in trainer.trainers:
+            write_config(seed_trainer.run_dir, seed_trainer.config)
+        return trainer.run()
+    finally:
+        trainer.close()
