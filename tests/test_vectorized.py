@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -89,6 +90,28 @@ def test_vectorized_resume_is_bitwise_identical(four_seeds: list[Path], tmp_path
         atol=1e-5,
         rtol=1e-4,
     )
+
+
+def test_resume_with_a_seed_one_checkpoint_behind(four_seeds: list[Path], tmp_path: Path) -> None:
+    """A crash between two seeds' checkpoints: the seed behind catches up, then both go on."""
+    half = train_vectorized(seed_configs(tmp_path, (2, 3), f"total_steps={STEPS // 2}"))
+    backup = tmp_path / "seed3_at_half"
+    shutil.copytree(half[1].run_dir, backup)
+    resume_vectorized([r.run_dir for r in half], [f"total_steps={STEPS}"])
+    shutil.rmtree(half[1].run_dir)
+    shutil.copytree(backup, half[1].run_dir)  # seed 3 back at STEPS // 2, seed 2 at STEPS
+    ahead = load_checkpoint(half[0].run_dir / CHECKPOINT_FILE)
+    results = resume_vectorized([r.run_dir for r in half], [f"total_steps={STEPS}"])
+    assert [(r.status, r.step) for r in results] == [("completed", STEPS)] * 2
+    assert_same_state(load_checkpoint(half[0].run_dir / CHECKPOINT_FILE)["algorithm"],
+                      ahead["algorithm"], "seed 2 untouched")  # fmt: skip
+    for ours, theirs in zip(half, four_seeds[2:]):  # seeds 2 and 3 of the straight 0-3 run
+        torch.testing.assert_close(
+            load_checkpoint(ours.run_dir / CHECKPOINT_FILE)["algorithm"]["loss"],
+            load_checkpoint(theirs / CHECKPOINT_FILE)["algorithm"]["loss"],
+            atol=1e-5,
+            rtol=1e-4,
+        )
 
 
 def test_check_vectorizable_names_what_is_wrong(tmp_path: Path) -> None:

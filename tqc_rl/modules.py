@@ -100,11 +100,15 @@ class _ReLUFromOutput(torch.autograd.Function):
     layer's weight gradient needs it), so this backward costs no memory.
     """
 
-    generate_vmap_rule = True  # TorchRL's losses vmap critics over stacked parameters
-
     @staticmethod
     def forward(x: Tensor) -> Tensor:
         return x.clamp_min(0)
+
+    @staticmethod
+    def vmap(info, in_dims: tuple[int | None], x: Tensor) -> tuple[Tensor, int | None]:
+        # elementwise: the batched tensor goes through as it is (TorchRL's losses vmap
+        # critics over stacked parameters; VectorizedUpdater vmaps over seeds)
+        return _ReLUFromOutput.apply(x), in_dims[0]
 
     @staticmethod
     def setup_context(ctx, inputs: tuple[Tensor], output: Tensor) -> None:

@@ -19,6 +19,11 @@ def _trainable(params: TensorDictBase) -> list[torch.Tensor]:
     return [p for p in params.values(True, True) if p.requires_grad]
 
 
+def total_loss(outputs: TensorDictBase) -> torch.Tensor:
+    """The sum of a loss's ``loss_*`` outputs, what an update back-propagates."""
+    return sum(value for key, value in outputs.items() if key.startswith("loss_"))
+
+
 CUDAGRAPH_WARMUP = 5  # calls up to the capture: compilation and its recompilations (Adam's lazy
 # state appears at the first step) must be over by then, as in TorchRL's sota scripts
 
@@ -121,9 +126,8 @@ class Updater:
     def _update(self, batch: TensorDictBase) -> TensorDict:
         """The update itself: loss, backward, Adam step, target update; detached outputs."""
         out = self.loss(batch)
-        total = sum(value for key, value in out.items() if key.startswith("loss_"))
         self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
+        total_loss(out).backward()
         self.optimizer.step()
         if self.target_updater is not None:
             _eager_target_step(self.target_updater)
@@ -232,9 +236,8 @@ class VectorizedUpdater:
     numbers depend on the others.
 
     Args:
-        updaters: one per seed, built alike (same loss class and sizes), not yet stepped
-            or loaded from checkpoints; an updater's Adam state (after
-            ``load_state_dict``) is carried over.
+        updaters: one per seed, built alike (same loss class and sizes); their Adam
+            states (all empty, or loaded from checkpoints at one step) are carried over.
 
     Keyword Args:
         compile: run the batched update through ``torch.compile``.
@@ -247,8 +250,7 @@ class VectorizedUpdater:
             raise ValueError("VectorizedUpdater batches plain Updater s (not TD3Updater)")
         self.losses = [updater.loss for updater in updaters]
         first = updaters[0]
-        self.template = self.losses[0]
-        self.device = first.device
+        self.template = self.losses[0]  # runs each seed's loss with that seed's tensors
         # SoftUpdate's own weight, 1 - (1 - tau), so the targets match it bit for bit
         self.lerp_weight = 1.0 - first.target_updater.eps if first.target_updater else 0.0
         leaves = [TensorDict.from_module(loss) for loss in self.losses]
@@ -270,10 +272,6 @@ class VectorizedUpdater:
         self._load_seed_optimizers([updater.optimizer for updater in updaters])
         self.target_pairs = self._target_pairs()
         self._compiled = torch.compile(self._update) if compile else self._update
-
-    @property
-    def n_seeds(self) -> int:
-        return len(self.losses)
 
     def _target_pairs(self) -> tuple[list[Tensor], list[Tensor]]:
         """(stacked target critic parameters, the stacked critic parameters they follow)."""
@@ -299,8 +297,8 @@ class VectorizedUpdater:
                 "step": first["step"],
                 **{k: torch.stack([entry[k] for entry in per_seed]) for k in first if k != "step"},
             }
-        self.optimizer.load_state_dict({"state": stacked,
-                                        "param_groups": self.optimizer.state_dict()["param_groups"]})  # fmt: skip
+        groups = self.optimizer.state_dict()["param_groups"]
+        self.optimizer.load_state_dict({"state": stacked, "param_groups": groups})
 
     def seed_optimizer_state(self, index: int) -> dict:
         """Seed ``index``'s Adam state, in the format of its own :class:`Updater`'s."""
@@ -316,7 +314,7 @@ class VectorizedUpdater:
     ) -> tuple[Tensor, TensorDict]:
         with params.to_module(self.template):
             out = self.template(batch)
-        return sum(value for key, value in out.items() if key.startswith("loss_")), out
+        return total_loss(out), out
 
     def _update(self, batch: TensorDictBase) -> TensorDict:
         totals, out = torch.vmap(self._seed_loss, (0, 0), randomness="error")(self.params, batch)

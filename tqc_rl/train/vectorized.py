@@ -186,6 +186,13 @@ class VectorizedTrainer:
         batch.set(self.noise_keys, torch.randn(shape, device=device))
         return batch
 
+    def save_checkpoints(self) -> None:
+        """Checkpoint every seed now (each with its own generator states)."""
+        self._raise_if_any_diverged()
+        for trainer, stream in zip(self.trainers, self.streams):
+            with stream:
+                trainer.save_checkpoint()
+
     def _raise_if_any_diverged(self) -> None:
         for trainer in self.trainers:
             trainer.raise_if_diverged()
@@ -210,14 +217,43 @@ def train_vectorized(configs: Sequence[TrainConfig]) -> list[TrainResult]:
 def resume_vectorized(
     run_dirs: Sequence[str | Path], overrides: Sequence[str] = ()
 ) -> list[TrainResult]:
-    """Continue the seeds' runs in ``run_dirs`` together from their checkpoints (all at one
-    env step; ``overrides`` as in :func:`~tqc_rl.train.loop.resume`)."""
+    """Continue the seeds' runs in ``run_dirs`` together from their checkpoints.
+
+    ``overrides`` as in :func:`~tqc_rl.train.loop.resume`. The seeds' checkpoints are
+    written one after the other, so a crash between two leaves some seeds one checkpoint
+    behind: those first train alone (vectorized among themselves, the same numbers to
+    floating-point reassociation) up to the others' step and checkpoint there. Seeds at one
+    step continue bit for bit as the uninterrupted run.
+    """
+    run_dirs = [Path(run_dir) for run_dir in run_dirs]
     loaded = [load_run(run_dir, overrides) for run_dir in run_dirs]
+    newest = max(state["step"] for _, state in loaded)
+    behind = [index for index, (_, state) in enumerate(loaded) if state["step"] < newest]
+    if behind:
+        _catch_up([run_dirs[i] for i in behind], [loaded[i] for i in behind], newest)
+        loaded = [load_run(run_dir, overrides) for run_dir in run_dirs]
     configs = [config for config, _ in loaded]
-    trainer = VectorizedTrainer(configs, [Path(d) for d in run_dirs], [s for _, s in loaded])
+    trainer = VectorizedTrainer(configs, run_dirs, [state for _, state in loaded])
     try:
         for seed_trainer in trainer.trainers:
             write_config(seed_trainer.run_dir, seed_trainer.config)
         return trainer.run()
     finally:
         trainer.close()
+
+
+def _catch_up(run_dirs: Sequence[Path], loaded: Sequence[tuple], step: int) -> None:
+    """Train the runs in ``run_dirs`` (checkpoints at one step) to ``step``; checkpoint."""
+    by_step: dict[int, list[int]] = {}
+    for index, (_, state) in enumerate(loaded):
+        by_step.setdefault(state["step"], []).append(index)
+    for indices in by_step.values():
+        configs = [loaded[i][0] for i in indices]
+        trainer = VectorizedTrainer(
+            configs, [run_dirs[i] for i in indices], [loaded[i][1] for i in indices]
+        )
+        try:
+            trainer.run(until=step)
+            trainer.save_checkpoints()
+        finally:
+            trainer.close()
