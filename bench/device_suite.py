@@ -2,8 +2,7 @@
 
     python -m bench.device_suite [--device cuda|cpu] [--smoke] [--toy-seeds 100]
 
-Each line is ``{"figure", "value", "unit", "device", "settings"}``; a figure that cannot
-be measured yet has ``"value": null`` and says why in ``settings["unavailable"]``.
+Each line is ``{"figure", "value", "unit", "device", "settings"}``.
 
 - ``updates_per_s/<impl>``: gradient updates per second at the paper's sizes
   (:mod:`bench.update_speed`'s builders: Table 5, Hopper-v5 dimensions, batch 256) for
@@ -14,8 +13,10 @@ be measured yet has ``"value": null`` and says why in ``settings["unavailable"]`
   builders: tqc_rl's loop on the hopper recipe, sb3-contrib's ``learn``), one env step and
   one update per iteration, the env on the CPU; interleaved rounds, medians.
 - ``..._vs_faster_peer``: tqc_rl's figure over the faster peer's, from the same run.
-- ``total_env_steps_per_s/S=<S>``: tqc_rl with S = 1, 4, 16 seeds in one process; S = 1
-  is the end-to-end figure, S > 1 is unavailable until S seeds run in one process.
+- ``total_env_steps_per_s/S=<S>``: tqc_rl with S = 1, 4, 16 seeds in one process, all
+  seeds' env steps counted; S = 1 is the end-to-end figure, S > 1 runs
+  :class:`~tqc_rl.train.vectorized.VectorizedTrainer` (its update compiled when the
+  budget compiles, without a CUDA graph).
 - ``tf32_atom_error``: how far TF32 matmuls move the critic's atoms (largest atom error
   over the largest atom) and its critic-loss gradient (cosine); on a CPU, TF32 is
   emulated (matmul inputs rounded to TF32's 10-bit mantissa, fp32 accumulation).
@@ -206,15 +207,16 @@ def env_figures(device: torch.device, budget: Budget, name: str) -> list[dict]:
         "rounds": budget.rounds,
     }
     lines = emit_rates("env_steps_per_s", rates, "env steps/s", name, **settings)
-    for seeds in SEEDS_FIGURE:
-        if seeds == 1:
-            line = emit("total_env_steps_per_s/S=1", round(rates["tqc_rl"], 3), "env steps/s",
-                        name, same_run_as="env_steps_per_s/tqc_rl", **settings)  # fmt: skip
-        else:
-            line = emit(f"total_env_steps_per_s/S={seeds}", None, "env steps/s", name,
-                        unavailable="S seeds in one process is not built yet "
-                        "(issue 16 part 2)")  # fmt: skip
-        lines.append(line)
+    lines.append(emit("total_env_steps_per_s/S=1", round(rates["tqc_rl"], 3), "env steps/s",
+                      name, same_run_as="env_steps_per_s/tqc_rl", **settings))  # fmt: skip
+    for seeds in SEEDS_FIGURE[1:]:
+        with tempfile.TemporaryDirectory() as root:
+            advance = make_ours(str(device), root, overrides, seeds=seeds)
+            advance(LEARNING_STARTS + 20)
+            contender = {"tqc_rl": (lambda advance=advance: advance(chunk), chunk * seeds)}
+            rate = interleaved_rates(contender, device, budget.env_s / 2, budget.rounds)
+        lines.append(emit(f"total_env_steps_per_s/S={seeds}", round(rate["tqc_rl"], 3),
+                          "env steps/s", name, vectorized=True, **settings))  # fmt: skip
     return lines
 
 

@@ -27,28 +27,43 @@ from bench.update_speed import PAPER, Sizes, sb3_policy_kwargs
 from tqc_rl.train.config import apply_overrides
 from tqc_rl.train.loop import Trainer
 from tqc_rl.train.recipes import get_recipe
+from tqc_rl.train.vectorized import VectorizedTrainer
 
 LEARNING_STARTS = 256
 
 
-def make_ours(device: str, root: str, overrides: Sequence[str] = ()) -> Callable[[int], None]:
-    """tqc_rl's loop on the hopper recipe; ``overrides`` come last (e.g. ``optim.compile``)."""
+def make_ours(
+    device: str, root: str, overrides: Sequence[str] = (), seeds: int = 1
+) -> Callable[[int], None]:
+    """tqc_rl's loop on the hopper recipe; ``overrides`` come last (e.g. ``optim.compile``).
+
+    ``seeds`` > 1: seeds ``0 .. seeds - 1`` in one process
+    (:class:`~tqc_rl.train.vectorized.VectorizedTrainer`); ``advance(steps)`` steps each.
+    """
     never = 10**9
-    config = apply_overrides(
-        get_recipe("hopper").build()[0],
-        [
-            f"device={device}",
-            f"eval.interval={never}",
-            f"checkpoint.interval={never}",
-            "logging.progress_bar=false",
-            f"logging.root={root}",
-            *overrides,
-        ],
-    )
-    trainer = Trainer(config, f"{root}/ours")
+    configs = [
+        apply_overrides(
+            get_recipe("hopper").build()[0],
+            [
+                f"device={device}",
+                f"eval.interval={never}",
+                f"checkpoint.interval={never}",
+                "logging.progress_bar=false",
+                f"logging.root={root}",
+                f"seed={seed}",
+                *overrides,
+            ],
+        )
+        for seed in range(seeds)
+    ]
+    if seeds == 1:
+        trainer, step = Trainer(configs[0], f"{root}/ours"), lambda: trainer.step
+    else:
+        trainer = VectorizedTrainer(configs)
+        step = lambda: trainer.trainers[0].step  # noqa: E731
 
     def advance(steps: int) -> None:
-        trainer.run(until=trainer.step + steps)
+        trainer.run(until=step() + steps)
 
     return advance
 

@@ -22,7 +22,6 @@ FIGURES = {
     "toy_sweep_s": "s",
     "suite_wall_s": "s",
 }
-UNAVAILABLE = {"total_env_steps_per_s/S=4", "total_env_steps_per_s/S=16"}
 
 
 @pytest.mark.xdist_group("device_suite")
@@ -39,16 +38,14 @@ def test_smoke_suite_prints_every_figure_once(capsys) -> None:
     for name, line in figures.items():
         assert line["unit"] == FIGURES[name]
         assert line["device"].startswith("cpu: ")
-        if name in UNAVAILABLE:
-            assert line["value"] is None and "not built yet" in line["settings"]["unavailable"]
-        else:
-            assert line["value"] > 0, line
+        assert line["value"] > 0, line
     rates = {name: figures[f"updates_per_s/{name}"]["value"] for name in ("torchrl", "sb3_contrib")}
     ratio = figures["updates_per_s/tqc_rl"]["value"] / max(rates.values())
     assert figures["updates_per_s/tqc_rl_vs_faster_peer"]["value"] == pytest.approx(ratio, 1e-2)
     assert (
         figures["total_env_steps_per_s/S=1"]["value"] == figures["env_steps_per_s/tqc_rl"]["value"]
     )
+    assert figures["total_env_steps_per_s/S=16"]["settings"]["vectorized"]
     assert figures["tf32_atom_error"]["settings"]["tf32"] == "emulated on the CPU"
     assert figures["toy_sweep_s"]["settings"]["seeds"] == 1
     assert figures["suite_wall_s"]["settings"]["torch_threads"] == 1

@@ -17,7 +17,7 @@ import pytest
 from tqc_rl.cli import main
 from tqc_rl.sweep.plan import expand_sweep, parse_grid, write_manifest
 from tqc_rl.sweep.results import ERROR_FILE, RunState, read_manifest, run_state, write_report
-from tqc_rl.sweep.runner import METRIC, TUNE_DIR, _StopRequest, experiment_name
+from tqc_rl.sweep.runner import METRIC, TUNE_DIR, _StopRequest, experiment_name, pack_runs
 from tqc_rl.train.checkpoint import load_checkpoint
 from tqc_rl.train.config import apply_overrides, parse_seeds
 from tqc_rl.train.recipes import RECIPES, Recipe, get_recipe
@@ -162,6 +162,8 @@ def test_report_tabulates_scores_and_plots(
         (["quick", "loss.kappa=[1|2"], "grid values"),
         (["quick", "loss.kapa=[1|2]"], "unknown config key"),
         (["quick", "seed=1", "--seeds", "0-1"], "not both"),
+        (["quick", "algorithm=td3", "--seeds", "0-1", "--pack-seeds", "2"], "algorithm='td3'"),
+        (["quick", "--seeds", "0-1", "--pack-seeds", "0"], "pack_seeds must be"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(
@@ -171,6 +173,37 @@ def test_bad_input_is_one_line_exit_2(
     error = capsys.readouterr().err
     assert message in error and error.count("\n") == 1
     assert not any(tmp_path.iterdir())
+
+
+def test_seeds_are_packed_per_variant_in_order(tmp_path: Path) -> None:
+    runs = expand_sweep("quick", ["loss.kappa=[1|2]"], tmp_path, seeds=[0, 1, 2])
+    packs = pack_runs(runs, 2)
+    assert [[(run.variant, run.seed) for run in pack] for pack in packs] == [
+        [("quick loss.kappa=1.0", 0), ("quick loss.kappa=1.0", 1)],
+        [("quick loss.kappa=1.0", 2)],
+        [("quick loss.kappa=2.0", 0), ("quick loss.kappa=2.0", 1)],
+        [("quick loss.kappa=2.0", 2)],
+    ]
+    assert pack_runs(runs, 1) == [[run] for run in runs]
+
+
+@pytest.mark.xdist_group("ray_sweep")
+def test_packed_seeds_train_vectorized_in_one_trial(tmp_path: Path) -> None:
+    command = [TQC_RL, "sweep", "quick", *TINY, "total_steps=200", "--seeds", "0-1",
+               "--pack-seeds", "2", "--num-cpus", "2", "--results", str(tmp_path)]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "2 completed" in done.stdout
+    for seed in (0, 1):
+        summary = json.loads((run_dir(tmp_path, "Pendulum-v1", seed) / SUMMARY_FILE).read_text())
+        assert summary["env_steps"] == 200
+    (experiment,) = (tmp_path / "quick" / TUNE_DIR).iterdir()
+    trials = [path for path in experiment.iterdir() if (path / "result.json").is_file()]
+    assert len(trials) == 1  # both seeds in one trial
+    first = load_checkpoint(run_dir(tmp_path, "Pendulum-v1", 0) / CHECKPOINT_FILE)
+    second = load_checkpoint(run_dir(tmp_path, "Pendulum-v1", 1) / CHECKPOINT_FILE)
+    assert (first["config"]["seed"], second["config"]["seed"]) == (0, 1)
+    assert first["evaluations"] != second["evaluations"]
 
 
 def test_refuses_a_results_dir_holding_other_configs(

@@ -25,7 +25,7 @@ from tqc_rl.sweep.results import (
     score_table,
     write_report,
 )
-from tqc_rl.sweep.runner import check_resources, import_ray, init_ray, run_sweep
+from tqc_rl.sweep.runner import check_resources, import_ray, init_ray, pack_runs, run_sweep
 from tqc_rl.train.config import parse_seeds
 
 
@@ -40,6 +40,13 @@ def _sweep_arguments(parser: argparse.ArgumentParser) -> None:
         ("--cpus-per-run", int, 1, "CPUs, and torch threads, per run (default: 1)"),
         ("--gpus-per-run", float, 0.0, "GPUs per run, for device=cuda (default: 0)"),
         ("--retries", int, 1, "retries of a failed run (default: 1)"),
+        (
+            "--pack-seeds",
+            int,
+            1,
+            "seeds of a run per trial, trained vectorized in one process "
+            "(algorithms tqc and sac; --cpus-per-run is then per trial; default: 1)",
+        ),
         ("--results", str, "sweeps", "results directory shared by all nodes (default: sweeps)"),
     )
     for flag, kind, default, text in options:
@@ -59,13 +66,15 @@ def sweep_command(args: argparse.Namespace) -> int:
     runs = expand_sweep(args.recipe, args.items, args.results, seeds, args.cpus_per_run)
     if any(run.config.device.startswith("cuda") for run in runs) and not args.gpus_per_run:
         raise UsageError("device=cuda needs --gpus-per-run > 0 (e.g. 1, or 0.5 to share a GPU)")
+    pack_runs(runs, args.pack_seeds)  # a bad pack fails here, before Ray starts
     for run in runs:
         check_existing(run)
     directory = write_manifest(args.results, args.recipe, runs).parent
     init_ray(args.address, args.num_cpus)
     try:
         outcome = run_sweep(runs, directory, args.cpus_per_run, args.gpus_per_run, args.retries,
-                            args.max_concurrent, description=f"sweep {args.recipe}")  # fmt: skip
+                            args.max_concurrent, description=f"sweep {args.recipe}",
+                            pack_seeds=args.pack_seeds)  # fmt: skip
     except KeyboardInterrupt:
         print("aborted by a second signal: runs still saving resume from their last periodic "
               "checkpoint when the same command is re-launched", file=sys.stderr)  # fmt: skip

@@ -29,7 +29,7 @@ import socket
 import threading
 import time
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,6 +47,7 @@ from tqc_rl.train.rundir import (
     RunLockedError,
     hold_run,
 )
+from tqc_rl.train.vectorized import check_vectorizable, resume_vectorized, train_vectorized
 
 RAY_INSTALL_HINT = 'tqc-rl sweep needs Ray Tune: pip install "tqc-rl[ray]" (or "ray[tune]")'
 TUNE_DIR = "tune"  # <results>/<recipe>/tune/<experiment name>: Tune's bookkeeping
@@ -64,6 +65,12 @@ def import_ray() -> Any:
     return ray
 
 
+def trial_members(run: dict[str, Any]) -> list[dict[str, Any]]:
+    """The runs (``{"run_dir", "config"}``) one trial trains: its own, then any ``packed``
+    seeds that train with it, vectorized (``run_sweep(pack_seeds=S)``)."""
+    return [run, *run.get("packed", [])]
+
+
 def run_trial(spec: dict[str, Any]) -> None:
     """The Tune function trainable of one run: ``spec`` is ``{"run": {"run_dir", "config"}}``.
 
@@ -76,48 +83,94 @@ def run_trial(spec: dict[str, Any]) -> None:
     ``SystemExit`` out of ``tune.report``) leaves a finished run. A
     ``sweep_running.json`` marker is held while it trains. A run that ends other than
     ``completed`` raises.
+
+    A spec with ``packed`` seeds (:func:`trial_members`) trains all its runs together
+    (:class:`~tqc_rl.train.vectorized.VectorizedTrainer`), holding every lock, and
+    reports its first run's evaluations and summary.
     """
     from ray import tune
 
-    directory = Path(spec["run"]["run_dir"])
-    with hold_run(directory):
-        skipped = run_state(directory) is RunState.COMPLETED
+    members = trial_members(spec["run"])
+    directories = [Path(member["run_dir"]) for member in members]
+    with ExitStack() as locks:
+        for directory in directories:
+            locks.enter_context(hold_run(directory))
+        skipped = all(run_state(d) is RunState.COMPLETED for d in directories)
         if not skipped:
-            _train_run(directory, spec["run"]["config"], tune.report)
-        summary = json.loads((directory / SUMMARY_FILE).read_text())
+            _train_runs(directories, [member["config"] for member in members], tune.report)
+        summary = json.loads((directories[0] / SUMMARY_FILE).read_text())
         _, mean, std = summary["last_evaluation"] or (None, None, None)
         tune.report({"step": summary["env_steps"], METRIC: mean, "return_std": std,
                      "final_score": summary["final_score"], "skipped": skipped})  # fmt: skip
 
 
-def _train_run(directory: Path, config: dict[str, Any], report: Any) -> None:
-    """Train or resume the run in ``directory`` (its lock held) to the end."""
-    resumed = (directory / CHECKPOINT_FILE).is_file()
-    if not resumed:  # remove the leftovers of a start that saved no checkpoint
-        for entry in directory.iterdir():
-            if entry.is_dir():
-                shutil.rmtree(entry)
-            elif entry.name != LOCK_FILE:
-                entry.unlink()
-    (directory / ERROR_FILE).unlink(missing_ok=True)
-    marker = directory / RUNNING_FILE
-    write_json(marker, {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()})
+def _empty_run_dir(directory: Path) -> None:
+    """Remove the leftovers of a start that saved no checkpoint (the lock file stays)."""
+    for entry in directory.iterdir():
+        if entry.is_dir():
+            shutil.rmtree(entry)
+        elif entry.name != LOCK_FILE:
+            entry.unlink()
 
-    total_steps = config_from_dict(config).total_steps
+
+def _train_runs(directories: Sequence[Path], configs: Sequence[dict], report: Any) -> None:
+    """Train or resume the runs in ``directories`` (their locks held) to the end: one run
+    alone, several vectorized. Seeds of a pack without a checkpoint all start afresh."""
+    resumed = all((directory / CHECKPOINT_FILE).is_file() for directory in directories)
+    for directory in directories:
+        if not resumed:
+            _empty_run_dir(directory)
+        (directory / ERROR_FILE).unlink(missing_ok=True)
+    markers = [directory / RUNNING_FILE for directory in directories]
+    for marker in markers:
+        write_json(marker, {"host": socket.gethostname(), "pid": os.getpid(),
+                            "started": time.time()})  # fmt: skip
+    train_configs = [config_from_dict(config) for config in configs]
+    total_steps = train_configs[0].total_steps
 
     def on_evaluation(step: int, mean: float, std: float) -> None:
         if step < total_steps:  # the last one comes with the summary, once it is written
             report({"step": step, METRIC: mean, "return_std": std})
 
     try:
-        if resumed:
-            result = resume(directory, on_evaluation=on_evaluation)
+        if len(directories) > 1 and resumed:
+            results = resume_vectorized(directories, on_evaluation=on_evaluation)
+        elif len(directories) > 1:
+            results = train_vectorized(train_configs, directories, on_evaluation=on_evaluation)
+        elif resumed:
+            results = [resume(directories[0], on_evaluation=on_evaluation)]
         else:
-            result = train(config_from_dict(config), directory, on_evaluation=on_evaluation)
+            results = [train(train_configs[0], directories[0], on_evaluation=on_evaluation)]
     finally:
-        marker.unlink(missing_ok=True)
-    if result.status != "completed":
-        raise RuntimeError(f"{directory} stopped {result.status} at step {result.step}")
+        for marker in markers:
+            marker.unlink(missing_ok=True)
+    for result in results:
+        if result.status != "completed":
+            raise RuntimeError(f"{result.run_dir} stopped {result.status} at step {result.step}")
+
+
+def pack_runs(runs: Sequence[SweepRun], pack_seeds: int) -> list[list[SweepRun]]:
+    """The trials of a sweep: each run alone (``pack_seeds=1``), or the seeds of each
+    variant and environment in order, ``pack_seeds`` to a trial (the last may hold fewer).
+
+    Raises ``ValueError`` when a pack's runs cannot train vectorized
+    (:func:`~tqc_rl.train.vectorized.check_vectorizable`).
+    """
+    if not isinstance(pack_seeds, int) or pack_seeds < 1:
+        raise ValueError(f"pack_seeds must be an integer >= 1, got {pack_seeds!r}")
+    if pack_seeds == 1:
+        return [[run] for run in runs]
+    by_variant: dict[tuple[str, str], list[SweepRun]] = {}
+    for run in runs:
+        by_variant.setdefault((run.variant, run.env_id), []).append(run)
+    packs = [
+        seeds[start : start + pack_seeds]
+        for seeds in by_variant.values()
+        for start in range(0, len(seeds), pack_seeds)
+    ]
+    for pack in packs:
+        check_vectorizable([run.config for run in pack])
+    return packs
 
 
 @dataclass
@@ -253,7 +306,7 @@ def _progress_callback(tune: Any, runs: Sequence[SweepRun], description: str) ->
 
         def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
             if not trial.last_result.get("skipped"):
-                self.bar.update(1)
+                self.bar.update(len(trial_members(trial.config["run"])))
 
         def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
             self.bar.write(f"gave up after {trial.num_failures} attempts: "
@@ -293,7 +346,11 @@ def _outcome(
     signal_number: int | None,
 ) -> SweepOutcome:
     """Sort the runs by how this launch left them; write ``sweep_error.json`` of failures."""
-    errors = {Path(result.config["run"]["run_dir"]): result.error for result in grid}
+    errors = {
+        Path(member["run_dir"]): result.error
+        for result in grid
+        for member in trial_members(result.config["run"])
+    }
     outcome = SweepOutcome(results=grid)
     for run in runs:
         error = errors.get(run.run_dir.resolve())
@@ -313,6 +370,15 @@ def _outcome(
             outcome.interrupted.append(run.run_dir)
     outcome.signal_number = signal_number
     return outcome
+
+
+def _trial_spec(pack: Sequence[SweepRun]) -> dict[str, Any]:
+    """A trial's ``run`` spec: its first run, and the other seeds of its pack."""
+    first, *others = [
+        {"run_dir": str(run.run_dir.resolve()), "config": config_to_dict(run.config)}
+        for run in pack
+    ]
+    return {**first, "packed": others} if others else first
 
 
 def trial_dirname(trial: Any) -> str:
@@ -336,6 +402,7 @@ def run_sweep(
     max_concurrent: int | None = None,
     description: str = "sweep",
     tune_config: Any = None,
+    pack_seeds: int = 1,
 ) -> SweepOutcome:
     """Execute the unfinished ``runs`` as one Tune experiment stored in ``directory/tune``.
 
@@ -343,7 +410,9 @@ def run_sweep(
     ``max_concurrent`` trials run at a time (``None``: as many as the resources hold).
     ``tune_config`` is a ``ray.tune.TuneConfig`` (a scheduler, a search algorithm over
     ``{"run": grid_search([...])}``, ...); ``max_concurrent`` fills its
-    ``max_concurrent_trials`` when it has none. The same runs and settings restore
+    ``max_concurrent_trials`` when it has none. ``pack_seeds`` > 1 trains that many seeds
+    of a variant per trial, vectorized (:func:`pack_runs`; ``cpus_per_run`` and
+    ``gpus_per_run`` are then per trial). The same runs and settings restore
     Tune's saved experiment. Progress goes to a tqdm bar on stderr. The first
     SIGINT/SIGTERM stops the experiment gracefully, a second one raises
     ``KeyboardInterrupt``.
@@ -353,10 +422,10 @@ def run_sweep(
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # Tune's new output ignores verbose=0
     from ray import tune
 
-    specs = [{"run_dir": str(run.run_dir.resolve()), "config": config_to_dict(run.config)}
-             for run in runs]  # fmt: skip
+    specs = [_trial_spec(pack) for pack in pack_runs(runs, pack_seeds)]
     settings = {"cpus": cpus_per_run, "gpus": gpus_per_run, "retries": retries,
-                "max_concurrent": max_concurrent, "tune_config": repr(tune_config)}  # fmt: skip
+                "max_concurrent": max_concurrent, "tune_config": repr(tune_config),
+                **({"pack_seeds": pack_seeds} if pack_seeds > 1 else {})}  # fmt: skip
     storage = Path(directory).resolve() / TUNE_DIR
     name = experiment_name(runs, settings)
     trainable = tune.with_resources(run_trial, {"cpu": cpus_per_run, "gpu": gpus_per_run})

@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from tqc_rl.train.checkpoint import rng_state, set_rng_state
 from tqc_rl.train.config import TrainConfig, config_to_dict, validate_config
-from tqc_rl.train.loop import Trainer, TrainResult, training_session
+from tqc_rl.train.loop import OnEvaluation, Trainer, TrainResult, training_session
 from tqc_rl.train.rundir import load_run, write_config
 from tqc_rl.update import Updater, VectorizedUpdater
 
@@ -97,6 +97,8 @@ class VectorizedTrainer:
         configs: one per seed, equal except ``seed`` (:func:`check_vectorizable`).
         run_dirs: the seeds' run directories; ``None``: a new one each.
         states: the seeds' checkpoints to continue from (all at one env step), or ``None``.
+        on_evaluation: called after each evaluation of the first seed, as in
+            :func:`~tqc_rl.train.loop.train` (a sweep trial reports it).
 
     Every seed takes its env step, then the ``S`` updates run as one
     :class:`~tqc_rl.update.VectorizedUpdater` step, then every seed logs, evaluates and
@@ -110,6 +112,8 @@ class VectorizedTrainer:
         configs: Sequence[TrainConfig],
         run_dirs: Sequence[Path | None] | None = None,
         states: Sequence[dict[str, Any]] | None = None,
+        *,
+        on_evaluation: OnEvaluation | None = None,
     ) -> None:
         check_vectorizable(configs)
         run_dirs = [None] * len(configs) if run_dirs is None else list(run_dirs)
@@ -120,7 +124,8 @@ class VectorizedTrainer:
         self.streams: list[SeedStream] = []
         try:
             for index, (config, run_dir) in enumerate(zip(configs, run_dirs, strict=True)):
-                trainer = Trainer(config, run_dir)  # seeds the global generators, builds
+                hook = on_evaluation if index == 0 else None
+                trainer = Trainer(config, run_dir, on_evaluation=hook)  # seeds, builds
                 self.trainers.append(trainer)
                 if states is not None:
                     trainer.load_state_dict(states[index])
@@ -202,10 +207,15 @@ class VectorizedTrainer:
             trainer.close()
 
 
-def train_vectorized(configs: Sequence[TrainConfig]) -> list[TrainResult]:
-    """Train the seeds of ``configs`` (equal but for ``seed``) in one process, each in a new
-    run directory."""
-    trainer = VectorizedTrainer(configs)
+def train_vectorized(
+    configs: Sequence[TrainConfig],
+    run_dirs: Sequence[Path] | None = None,
+    *,
+    on_evaluation: OnEvaluation | None = None,
+) -> list[TrainResult]:
+    """Train the seeds of ``configs`` (equal but for ``seed``) in one process, each in
+    its ``run_dirs`` entry (default: a new run directory each)."""
+    trainer = VectorizedTrainer(configs, run_dirs, on_evaluation=on_evaluation)
     try:
         for seed_trainer in trainer.trainers:
             write_config(seed_trainer.run_dir, seed_trainer.config)
@@ -215,7 +225,10 @@ def train_vectorized(configs: Sequence[TrainConfig]) -> list[TrainResult]:
 
 
 def resume_vectorized(
-    run_dirs: Sequence[str | Path], overrides: Sequence[str] = ()
+    run_dirs: Sequence[str | Path],
+    overrides: Sequence[str] = (),
+    *,
+    on_evaluation: OnEvaluation | None = None,
 ) -> list[TrainResult]:
     """Continue the seeds' runs in ``run_dirs`` together from their checkpoints.
 
@@ -233,7 +246,8 @@ def resume_vectorized(
         _catch_up([run_dirs[i] for i in behind], [loaded[i] for i in behind], newest)
         loaded = [load_run(run_dir, overrides) for run_dir in run_dirs]
     configs = [config for config, _ in loaded]
-    trainer = VectorizedTrainer(configs, run_dirs, [state for _, state in loaded])
+    states = [state for _, state in loaded]
+    trainer = VectorizedTrainer(configs, run_dirs, states, on_evaluation=on_evaluation)
     try:
         for seed_trainer in trainer.trainers:
             write_config(seed_trainer.run_dir, seed_trainer.config)
