@@ -207,6 +207,16 @@ class VectorizedTrainer:
             trainer.close()
 
 
+def _run_to_the_end(trainer: VectorizedTrainer) -> list[TrainResult]:
+    """Record each seed's config in its run directory, train, close."""
+    try:
+        for seed_trainer in trainer.trainers:
+            write_config(seed_trainer.run_dir, seed_trainer.config)
+        return trainer.run()
+    finally:
+        trainer.close()
+
+
 def train_vectorized(
     configs: Sequence[TrainConfig],
     run_dirs: Sequence[Path] | None = None,
@@ -215,13 +225,7 @@ def train_vectorized(
 ) -> list[TrainResult]:
     """Train the seeds of ``configs`` (equal but for ``seed``) in one process, each in
     its ``run_dirs`` entry (default: a new run directory each)."""
-    trainer = VectorizedTrainer(configs, run_dirs, on_evaluation=on_evaluation)
-    try:
-        for seed_trainer in trainer.trainers:
-            write_config(seed_trainer.run_dir, seed_trainer.config)
-        return trainer.run()
-    finally:
-        trainer.close()
+    return _run_to_the_end(VectorizedTrainer(configs, run_dirs, on_evaluation=on_evaluation))
 
 
 def resume_vectorized(
@@ -247,13 +251,9 @@ def resume_vectorized(
         loaded = [load_run(run_dir, overrides) for run_dir in run_dirs]
     configs = [config for config, _ in loaded]
     states = [state for _, state in loaded]
-    trainer = VectorizedTrainer(configs, run_dirs, states, on_evaluation=on_evaluation)
-    try:
-        for seed_trainer in trainer.trainers:
-            write_config(seed_trainer.run_dir, seed_trainer.config)
-        return trainer.run()
-    finally:
-        trainer.close()
+    return _run_to_the_end(
+        VectorizedTrainer(configs, run_dirs, states, on_evaluation=on_evaluation)
+    )
 
 
 def _catch_up(run_dirs: Sequence[Path], loaded: Sequence[tuple], step: int) -> None:
