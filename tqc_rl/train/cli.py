@@ -107,7 +107,9 @@ def train_command(args: argparse.Namespace) -> int:
     try:
         if args.resume is not None:
             if args.seeds is not None or args.vectorize:
-                raise UsageError("--seeds and --vectorize start new runs; not with --resume")
+                raise UsageError(
+                    "--seeds and --vectorize start new runs; they cannot be used with --resume"
+                )
             if args.print_config:
                 configs = [load_run(run_dir, args.items)[0] for run_dir in args.resume]
                 print(to_yaml(configs[0] if len(configs) == 1 else configs), end="")
