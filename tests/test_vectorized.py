@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import signal
 from pathlib import Path
 
 import pytest
@@ -14,7 +15,12 @@ from tqc_rl.cli import main
 from tqc_rl.train import train
 from tqc_rl.train.checkpoint import load_checkpoint
 from tqc_rl.train.rundir import CHECKPOINT_FILE, load_agent, read_config
-from tqc_rl.train.vectorized import check_vectorizable, resume_vectorized, train_vectorized
+from tqc_rl.train.vectorized import (
+    VectorizedTrainer,
+    check_vectorizable,
+    resume_vectorized,
+    train_vectorized,
+)
 
 STEPS = 80  # updates start at the batch size, 32: 49 updates
 
@@ -112,6 +118,26 @@ def test_resume_with_a_seed_one_checkpoint_behind(four_seeds: list[Path], tmp_pa
             atol=1e-5,
             rtol=1e-4,
         )
+
+
+def test_a_stop_request_checkpoints_every_seed_at_one_step(tmp_path: Path) -> None:
+    """What SIGINT/SIGTERM do: finish the iteration, checkpoint every seed, report it."""
+    trainers: list[VectorizedTrainer] = []
+
+    def stop_at_the_first_evaluation(step: int, mean: float, std: float) -> None:
+        trainers[0].request_stop(signal.SIGTERM)
+
+    configs = seed_configs(tmp_path, (0, 1), "eval.interval=20")
+    trainers.append(VectorizedTrainer(configs, on_evaluation=stop_at_the_first_evaluation))
+    try:
+        results = trainers[0].run()
+    finally:
+        trainers[0].close()
+    assert [(r.status, r.step, r.signal_number) for r in results] == [
+        ("interrupted", 20, signal.SIGTERM)
+    ] * 2
+    for result in results:
+        assert load_checkpoint(result.run_dir / CHECKPOINT_FILE)["step"] == 20
 
 
 def test_check_vectorizable_names_what_is_wrong(tmp_path: Path) -> None:
