@@ -2,7 +2,7 @@
 
 from tqc_rl.modules import EnsembleLinear, QuantileCriticEnsemble, make_actor, make_critic
 from tqc_rl.objectives import EnsembleSACLoss, QuantileTD3Loss, TQCLoss
-from tqc_rl.update import TD3Updater, Updater
+from tqc_rl.update import TD3Updater, Updater, VectorizedUpdater
 
 __all__ = [
     "EnsembleLinear",
@@ -12,6 +12,7 @@ __all__ = [
     "TD3Updater",
     "TQCLoss",
     "Updater",
+    "VectorizedUpdater",
     "make_actor",
     "make_critic",
 ]

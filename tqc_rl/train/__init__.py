@@ -5,6 +5,7 @@ from tqc_rl.train.checkpoint import CheckpointError
 from tqc_rl.train.config import TrainConfig, apply_overrides, validate_config
 from tqc_rl.train.loop import Trainer, TrainingDivergedError, TrainResult, resume, train
 from tqc_rl.train.rundir import RunLockedError, TrainedAgent, load_agent, load_run
+from tqc_rl.train.vectorized import VectorizedTrainer, resume_vectorized, train_vectorized
 
 _RECIPE_NAMES = ("RECIPES", "Recipe", "get_recipe")
 
@@ -30,12 +31,15 @@ __all__ = [
     "TrainedAgent",
     "Trainer",
     "TrainingDivergedError",
+    "VectorizedTrainer",
     "apply_overrides",
     "build_algorithm",
     "get_recipe",
     "load_agent",
     "load_run",
     "resume",
+    "resume_vectorized",
     "train",
+    "train_vectorized",
     "validate_config",
 ]
