@@ -208,7 +208,7 @@ class Trainer:
 
     def finish(self) -> TrainResult:
         """After the loop: checkpoint and report it interrupted, completed or paused."""
-        if self._stop_signal is not None:
+        if self.stop_requested:
             self.save_checkpoint()
             return self._result("interrupted")
         if self.step >= self.config.total_steps:
