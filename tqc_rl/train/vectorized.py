@@ -117,6 +117,9 @@ class VectorizedTrainer:
     ) -> None:
         check_vectorizable(configs)
         run_dirs = [None] * len(configs) if run_dirs is None else list(run_dirs)
+        if states is not None and len(states) != len(configs):
+            raise ValueError(f"states must hold one checkpoint per config ({len(configs)}), "
+                             f"got {len(states)}")  # fmt: skip
         if states is not None and len({state["step"] for state in states}) != 1:
             steps = sorted(state["step"] for state in states)
             raise ValueError(f"the seeds' checkpoints are at different env steps: {steps}")
@@ -135,15 +138,11 @@ class VectorizedTrainer:
         except BaseException:
             self.close()
             raise
-        self.noise_keys = updaters[0].loss.tensor_keys.action_noise
+        self.noise_key = updaters[0].loss.tensor_keys.action_noise
         self.action_dim = self.trainers[0].env.action_spec.shape[-1]
         for index, trainer in enumerate(self.trainers):
             view = SeedUpdater(self.updater, index)
             trainer.algorithm = trainer.algorithm._replace(updater=view)
-
-    @property
-    def run_dirs(self) -> list[Path]:
-        return [trainer.run_dir for trainer in self.trainers]
 
     def request_stop(self, signum: int) -> None:
         for trainer in self.trainers:
@@ -187,8 +186,8 @@ class VectorizedTrainer:
         (the target's actions first)."""
         batch = trainer.buffer.sample()
         shape, device = (*batch.batch_size, self.action_dim), batch.device
-        batch.set(("next", self.noise_keys), torch.randn(shape, device=device))
-        batch.set(self.noise_keys, torch.randn(shape, device=device))
+        batch.set(("next", self.noise_key), torch.randn(shape, device=device))
+        batch.set(self.noise_key, torch.randn(shape, device=device))
         return batch
 
     def save_checkpoints(self) -> None:
