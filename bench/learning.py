@@ -32,12 +32,16 @@ time limits         truncation bootstraps, termination does not
 sb3's ``learning_starts`` means both "random actions while ``num_timesteps <
 learning_starts``" and "train once ``num_timesteps > learning_starts``"; :class:`AlignedTQC`
 splits it so that both libraries take exactly ``random_steps`` random actions and make
-their first update after the same env step. sb3's evaluation and checkpoints happen
-between ``learn`` calls, so, as in tqc_rl, the evaluation at step ``t`` sees the policy
-after update ``t``. ``tqc_rl_bf16`` is tqc_rl with ``networks.critic_hidden_dtype=bfloat16``.
+their ``k``-th update from the same ``max(random_steps, 256) + k - 1`` stored transitions.
+sb3's evaluation and checkpoints happen between ``learn`` calls. ``tqc_rl_bf16`` is tqc_rl
+with ``networks.critic_hidden_dtype=bfloat16``.
 
 Remaining differences:
 
+* sb3 updates after storing a step's transition, before the next action; tqc_rl queues the
+  update after choosing the next action (so that a GPU update overlaps the env step), so
+  its policy acts, and is evaluated, one update behind sb3's. (The runs in docs/results.md
+  were made at commit 9dd2863, before this change, when tqc_rl updated as sb3 does.)
 * sb3 steps its three Adam optimisers one after the other in one update (temperature,
   critics, then the actor against the just-updated critics); tqc_rl computes all three
   losses from the same parameters and steps one fused Adam.

@@ -208,6 +208,7 @@ class _PoisonedUpdater:
 
     def __init__(self, updater, at: int) -> None:
         self.updater, self.at, self.calls = updater, at, 0
+        self.loss = updater.loss
 
     def step(self, batch):
         self.calls += 1
@@ -235,9 +236,9 @@ def nan_algorithm(monkeypatch) -> None:
 
 
 def test_nan_loss_stops_naming_step_and_metric(nan_algorithm, tmp_path: Path, capsys) -> None:
-    # updates start at step 32 (batch size), so update 100 is env step 131
+    # updates start once 32 steps (the batch size) are stored, so update 100 is env step 132
     config = tiny_config(tmp_path)
-    with pytest.raises(TrainingDivergedError, match=r"non-finite loss_qvalue .* env step 131"):
+    with pytest.raises(TrainingDivergedError, match=r"non-finite loss_qvalue .* env step 132"):
         train(config, run_dir=tmp_path / "run")
     assert load_checkpoint(tmp_path / "run" / CHECKPOINT_FILE)["step"] == 100
     argv = ["train", "quick", *TINY, f"logging.root={tmp_path}"]

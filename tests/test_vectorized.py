@@ -22,7 +22,7 @@ from tqc_rl.train.vectorized import (
     train_vectorized,
 )
 
-STEPS = 80  # updates start at the batch size, 32: 49 updates
+STEPS = 80  # updates start once the batch size, 32, is stored: 48 updates
 
 
 def seed_configs(root: Path, seeds, *extra: str):

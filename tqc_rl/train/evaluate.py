@@ -39,25 +39,37 @@ class _CpuPolicy(TensorDictModuleBase):
     """``policy`` (on ``device``) acting on CPU env data: it writes ``action`` on CPU.
 
     ``policy`` is held outside the module tree, so that a collector's ``state_dict`` does
-    not copy its weights (the checkpoint holds them once).
+    not copy its weights (the checkpoint holds them once). ``after_act`` runs once the
+    action is on the CPU, before the collector steps the env.
     """
 
-    def __init__(self, policy: TensorDictModuleBase, device: torch.device) -> None:
+    def __init__(
+        self,
+        policy: TensorDictModuleBase,
+        device: torch.device,
+        after_act: Callable[[], None] | None = None,
+    ) -> None:
         super().__init__()
         self.in_keys, self.out_keys = policy.in_keys, ["action"]
-        self._wrapped, self.device = (policy,), device
+        self._wrapped, self.device, self._after_act = (policy,), device, after_act
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         out = self._wrapped[0](tensordict.select(*self.in_keys).to(self.device))
-        return tensordict.set("action", out["action"].cpu())
+        tensordict.set("action", out["action"].cpu())
+        if self._after_act is not None:
+            self._after_act()
+        return tensordict
 
 
 def cpu_policy(
-    policy: TensorDictModuleBase, device: torch.device
+    policy: TensorDictModuleBase,
+    device: torch.device,
+    after_act: Callable[[], None] | None = None,
 ) -> Callable[[TensorDictBase], TensorDictBase]:
     """Wrap ``policy`` (on ``device``) to act on CPU env data: it writes ``action`` on CPU.
 
     A ``TensorDictModuleBase`` without parameters of its own: TorchRL rollouts and
-    collectors take it as a policy.
+    collectors take it as a policy. ``after_act()`` is called after each action has
+    reached the CPU (the training loop queues its update there, before the env step).
     """
-    return _CpuPolicy(policy, device)
+    return _CpuPolicy(policy, device, after_act)

@@ -1,4 +1,9 @@
-"""The training loop: one env step, then one gradient update, per iteration.
+"""The training loop: one env step and one gradient update per iteration.
+
+An iteration samples the update's batch (from the transitions stored so far), chooses the
+action, queues the update, steps the env and stores the transition. The update is queued
+between the action and the env step, so on CUDA, where it runs asynchronously, the CPU
+env step overlaps it: an iteration costs about ``max(env step, update)``.
 
 ``train(config)`` starts a run in a new run directory, ``resume(run_dir)`` continues one
 from its checkpoint; both return a :class:`TrainResult`. :class:`Trainer` holds the
@@ -25,6 +30,7 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from tqdm import tqdm
 
+from tqc_rl.objectives.common import MaxEntropyLoss
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import (
     RunParts,
@@ -164,9 +170,11 @@ class Trainer:
             storage=LazyTensorStorage(config.replay.capacity, device=self.device),
             batch_size=config.replay.batch_size,
         )
-        policy = cpu_policy(self.algorithm.policy, self.device)
+        policy = cpu_policy(self.algorithm.policy, self.device, after_act=self._run_update)
         self.collector = make_collector(self.env, policy, config.random_steps)
         self.step = 0
+        self._queued_batch: TensorDictBase | None = None
+        self._update_outputs: TensorDictBase | None = None
         self.checkpoint_step: int | None = None
         self._stop_signal: int | None = None
         self.run_dir = new_run_dir(config) if run_dir is None else Path(run_dir)
@@ -188,7 +196,7 @@ class Trainer:
     @property
     def updates(self) -> int:
         """Gradient updates applied so far."""
-        return max(0, self.step - self.config.learning_starts + 1)
+        return max(0, self.step - self.config.learning_starts)
 
     # ------------------------------------------------------------------ the loop
     def run(self, until: int | None = None) -> TrainResult:
@@ -219,19 +227,52 @@ class Trainer:
         return self._result("paused")
 
     def _iterate(self, bar: tqdm) -> None:
-        """One env step, one gradient update (after ``learning_starts``), and bookkeeping."""
-        if not self.collect(bar):
-            return
+        """One env step, one gradient update (once ``learning_starts`` steps are stored),
+        and bookkeeping."""
         if self.updating:
-            # loss, backward, optimizer steps and the target networks' soft update
-            outputs = self.algorithm.updater.step(self.buffer.sample())
-            self.record.add_metrics(self.step, outputs)
+            self._queued_batch = self.sample_update_batch()
+        while not self.collect(bar):  # a dropped non-finite step: step again
+            pass
+        self._run_update()  # the policy ran it after acting, unless the action was random
+        if self._update_outputs is not None:
+            self.record.add_metrics(self.step, self._update_outputs)
+            self._update_outputs = None
         self.after_step(bar)
 
     @property
     def updating(self) -> bool:
-        """Whether the env step just taken is followed by a gradient update."""
+        """Whether the next iteration (the one taking env step ``step + 1``) updates."""
         return self.step >= self.config.learning_starts
+
+    def sample_update_batch(self) -> TensorDictBase:
+        """A replay batch ``[B]`` for the next update, with the loss's draws.
+
+        For a loss with ``tensor_keys.action_noise`` (TQC, SAC) the batch holds the
+        standard normal draws of its reparameterised actions, ``[B, A]``, the target's
+        (under ``"next"``) drawn first, so that the update itself draws nothing and the
+        same numbers come out however it runs (eager, compiled, batched over seeds).
+        """
+        batch = self.buffer.sample()
+        loss = self.algorithm.updater.loss
+        if isinstance(loss, MaxEntropyLoss):
+            key = loss.tensor_keys.action_noise
+            shape = (*batch.batch_size, self.env.action_spec.shape[-1])
+            batch.set(("next", key), torch.randn(shape, device=batch.device))
+            batch.set(key, torch.randn(shape, device=batch.device))
+        return batch
+
+    def _run_update(self) -> None:
+        """Queue the update on the batch sampled for this iteration, if not done yet.
+
+        The collection policy calls this right after its action reached the CPU, before
+        the env step, so that the (asynchronous, on CUDA) update overlaps the env step.
+        """
+        if self._queued_batch is None:
+            return
+        batch, self._queued_batch = self._queued_batch, None
+        with torch.enable_grad():  # the collector calls the policy under no_grad
+            # loss, backward, optimizer steps and the target networks' soft update
+            self._update_outputs = self.algorithm.updater.step(batch)
 
     def collect(self, bar: tqdm) -> bool:
         """Take one env step and store it; ``False`` when a non-finite step was dropped."""

@@ -10,9 +10,9 @@ reparameterisation noise) from its own generator state, swapped into torch, nump
 Python's global generators while that seed works (:class:`SeedStream`), in the order its
 single-seed run draws them: seed ``s`` of a vectorized run collects what ``tqc-rl train
 seed=s`` collects and updates as it does (to floating-point reassociation of the batched
-matmuls; ``optim.compile=false``, as a compiled update draws its noise in-graph), whatever
-other seeds run with it. A seed's checkpoint is a single-seed checkpoint: ``tqc-rl eval``
-reads it, and ``resume_vectorized`` continues the seeds together, exactly.
+matmuls, compiled or not), whatever other seeds run with it. A seed's checkpoint is a
+single-seed checkpoint: ``tqc-rl eval`` reads it, and ``resume_vectorized`` continues the
+seeds together, exactly.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
 from tqdm import tqdm
 
 from tqc_rl.train.checkpoint import rng_state, set_rng_state
@@ -100,8 +99,9 @@ class VectorizedTrainer:
         on_evaluation: called after each evaluation of the first seed, as in
             :func:`~tqc_rl.train.loop.train` (a sweep trial reports it).
 
-    Every seed takes its env step, then the ``S`` updates run as one
-    :class:`~tqc_rl.update.VectorizedUpdater` step, then every seed logs, evaluates and
+    Every seed samples its update's batch and takes its env step, then the ``S`` updates
+    run as one :class:`~tqc_rl.update.VectorizedUpdater` step (after the env steps: unlike
+    a single-seed run's, they do not overlap them), then every seed logs, evaluates and
     checkpoints as its single-seed run would. SIGINT and SIGTERM checkpoint every seed.
     A non-finite loss in any seed stops them all before any checkpoint is written, so the
     seeds' checkpoints stay at one step.
@@ -138,8 +138,6 @@ class VectorizedTrainer:
         except BaseException:
             self.close()
             raise
-        self.noise_key = updaters[0].loss.tensor_keys.action_noise
-        self.action_dim = self.trainers[0].env.action_spec.shape[-1]
         for index, trainer in enumerate(self.trainers):
             view = SeedUpdater(self.updater, index)
             trainer.algorithm = trainer.algorithm._replace(updater=view)
@@ -166,11 +164,11 @@ class VectorizedTrainer:
     def _iterate(self, bar: tqdm) -> None:
         samples = []
         for trainer, stream in zip(self.trainers, self.streams):
-            with stream:
+            with stream:  # each seed's draws in its single-seed order: batch, then action
+                if trainer.updating:
+                    samples.append(trainer.sample_update_batch())
                 while not trainer.collect(bar):  # a dropped non-finite step: step again
                     pass
-                if trainer.updating:
-                    samples.append(self._sample(trainer))
         if samples:
             outputs = self.updater.step(torch.stack(samples))
             for trainer, output in zip(self.trainers, outputs.unbind(0)):
@@ -180,15 +178,6 @@ class VectorizedTrainer:
             for trainer, stream in zip(self.trainers, self.streams):
                 with stream:
                     trainer.after_step(bar)
-
-    def _sample(self, trainer: Trainer) -> TensorDictBase:
-        """A replay batch ``[B]`` and its noise draws, in the order the loss would draw them
-        (the target's actions first)."""
-        batch = trainer.buffer.sample()
-        shape, device = (*batch.batch_size, self.action_dim), batch.device
-        batch.set(("next", self.noise_key), torch.randn(shape, device=device))
-        batch.set(self.noise_key, torch.randn(shape, device=device))
-        return batch
 
     def save_checkpoints(self) -> None:
         """Checkpoint every seed now (each with its own generator states)."""

@@ -1,0 +1,82 @@
+"""The loop's order in an iteration: sample, act, queue the update, step the env, store."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from tqc_rl.train.config import apply_overrides
+from tqc_rl.train.loop import Trainer
+from tqc_rl.train.recipes import get_recipe
+
+BATCH = 16
+
+
+def small_trainer(root: Path, *extra: str) -> Trainer:
+    overrides = [
+        "networks.actor_cells=16,16",
+        "networks.critic_cells=16,16",
+        f"replay.batch_size={BATCH}",
+        "replay.capacity=200",
+        "eval.interval=1000",
+        "checkpoint.interval=1000",
+        "logging.interval=1000",
+        "logging.progress_bar=false",
+        f"logging.root={root}",
+        "total_steps=1000",
+        "env.id=Hopper-v5",
+        *extra,
+    ]
+    return Trainer(apply_overrides(get_recipe("quick").build()[0], overrides))
+
+
+def record_events(trainer: Trainer) -> list[tuple[str, int]]:
+    """Log ``("update", stored transitions)`` and ``("env step", stored transitions)``."""
+    events: list[tuple[str, int]] = []
+    updater, base_env = trainer.algorithm.updater, trainer.env.base_env
+    update, env_step = updater.step, base_env._step
+
+    def logged_update(batch):
+        events.append(("update", len(trainer.buffer)))
+        assert torch.is_grad_enabled()  # although the collector acts under no_grad
+        return update(batch)
+
+    def logged_env_step(tensordict):
+        events.append(("env step", len(trainer.buffer)))
+        return env_step(tensordict)
+
+    updater.step, base_env._step = logged_update, logged_env_step
+    return events
+
+
+def test_the_update_is_queued_between_the_action_and_the_env_step(tmp_path: Path) -> None:
+    trainer = small_trainer(tmp_path)
+    try:
+        events = record_events(trainer)
+        trainer.run(until=BATCH + 3)
+    finally:
+        trainer.close()
+    # no update until batch_size transitions are stored; then each iteration updates on
+    # the transitions stored so far, before its env step
+    assert events[:BATCH] == [("env step", n) for n in range(BATCH)]
+    assert events[BATCH:] == [
+        (name, n) for n in range(BATCH, BATCH + 3) for name in ("update", "env step")
+    ]
+    assert trainer.updates == 3
+
+
+def test_the_update_batch_carries_the_losses_draws(tmp_path: Path) -> None:
+    trainer = small_trainer(tmp_path)
+    try:
+        trainer.run(until=BATCH)
+        torch.manual_seed(0)
+        batch = trainer.sample_update_batch()
+    finally:
+        trainer.close()
+    key = trainer.algorithm.updater.loss.tensor_keys.action_noise
+    assert batch[key].shape == batch["next", key].shape == (BATCH, 3)
+    torch.manual_seed(0)
+    trainer.buffer.sample()  # the index draw comes first, then the target's, then the actor's
+    assert (batch["next", key] == torch.randn(BATCH, 3)).all()
+    assert (batch[key] == torch.randn(BATCH, 3)).all()
