@@ -1,12 +1,18 @@
-"""The loop's order in an iteration: sample, act, queue the update, step the env, store."""
+"""The loop's order in an iteration (sample, act, queue the update, step the env, store),
+and its evaluation."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from tqc_rl.modules import make_actor, make_deterministic_actor
 from tqc_rl.train.config import apply_overrides
+from tqc_rl.train.env import make_env
+from tqc_rl.train.evaluate import evaluate_policy
 from tqc_rl.train.loop import Trainer
 from tqc_rl.train.recipes import get_recipe
 
@@ -80,3 +86,19 @@ def test_the_update_batch_carries_the_losses_draws(tmp_path: Path) -> None:
     trainer.buffer.sample()  # the index draw comes first, then the target's, then the actor's
     assert (batch["next", key] == torch.randn(BATCH, 3)).all()
     assert (batch[key] == torch.randn(BATCH, 3)).all()
+
+
+@pytest.mark.parametrize("make", [make_actor, make_deterministic_actor])
+def test_evaluation_returns_those_of_a_deterministic_rollout(make) -> None:
+    """evaluate_policy's lean loop against TorchRL's ``env.rollout`` of the same policy."""
+    torch.manual_seed(0)
+    spec = make_env("Hopper-v5", seed=0).action_spec
+    actor = make(11, spec, num_cells=(16, 16))
+    reference_env = make_env("Hopper-v5", seed=7)
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollouts = [
+            reference_env.rollout(10**9, policy=actor, break_when_any_done=True) for _ in range(3)
+        ]
+    returns = evaluate_policy(make_env("Hopper-v5", seed=7), actor, 3, torch.device("cpu"))
+    assert torch.equal(returns, torch.stack([r["next", "reward"].sum() for r in rollouts]))
+    assert len(set(returns.tolist())) == 3  # three episodes from three different resets

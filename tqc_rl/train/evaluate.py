@@ -6,7 +6,8 @@ from collections.abc import Callable
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
+from torch import Tensor
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -21,18 +22,33 @@ def evaluate_policy(
 
     Episodes run one after the other on ``env``, each until its own ``done`` (termination
     or the environment's time limit), so no episode is cut short by another one ending.
+    The loop is ``env.rollout``'s without its bookkeeping (it keeps only the rewards), and
+    a probabilistic actor's action is its distribution's deterministic sample, the one
+    it writes under ``ExplorationType.DETERMINISTIC``, without the log-probability.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    policy_on_device = cpu_policy(policy, device)
+    act = _deterministic_action(policy)
     returns = []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
-            rollout = env.rollout(
-                max_steps=1_000_000_000, policy=policy_on_device, break_when_any_done=True
-            )
-            returns.append(rollout["next", "reward"].sum())
+            tensordict, rewards = env.reset(), []
+            while True:
+                observation = tensordict.select(*policy.in_keys).to(device)
+                tensordict.set("action", act(observation).cpu())
+                tensordict = env.step(tensordict).get("next")
+                rewards.append(tensordict["reward"])
+                if tensordict["done"].any():
+                    break
+            returns.append(torch.cat(rewards).sum())
     return torch.stack(returns)
+
+
+def _deterministic_action(policy: TensorDictModuleBase) -> Callable[[TensorDictBase], Tensor]:
+    """``observation -> action`` of ``policy`` under ``ExplorationType.DETERMINISTIC``."""
+    if isinstance(policy, ProbabilisticTensorDictSequential):
+        return lambda observation: policy.get_dist(observation).deterministic_sample
+    return lambda observation: policy(observation)["action"]
 
 
 class _CpuPolicy(TensorDictModuleBase):
