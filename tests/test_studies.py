@@ -235,7 +235,9 @@ def test_study_run_smoke(config: TrainConfig, tmp_path: Path) -> None:
     assert load_checkpoint(result.run_dir / CHECKPOINT_FILE)["step"] == 100
     loss_log = result.run_dir / "metrics" / "scalars" / "train" / "loss_qvalue.csv"
     first_logged = int(loss_log.read_text().splitlines()[0].split(",")[0])
-    assert first_logged == (50 if random_start else 25)  # updates start at max(random, batch)
+    # updates start once max(random, batch) = 50 or 16 steps are stored: the first log
+    # (every 25 steps) with a loss is at step 75 or 25
+    assert first_logged == (75 if random_start else 25)
 
 
 HOPPER = EnvSpecs(observation_dim=11, action_spec=Bounded(-1.0, 1.0, (3,)))
@@ -257,7 +259,7 @@ def test_config_tells_the_truth_about_the_networks(config: TrainConfig) -> None:
 
 TD3_RESUME = tiny_run(
     {
-        "random_steps": 0,  # the TD3 family warms up for 25 000 steps; updates from step 32 here
+        "random_steps": 0,  # the TD3 family warms up for 25 000 steps; here 32 (the batch)
         "networks.critic_cells": "16,16",
         "replay.batch_size": 32,
         "replay.capacity": 1000,
@@ -272,18 +274,18 @@ TD3_RESUME = tiny_run(
 
 
 def test_td3_variant_resumes_bitwise(tmp_path: Path) -> None:
-    """130 steps (99 critic updates, odd: mid actor delay) + resume == 200 straight."""
+    """131 steps (99 critic updates, odd: mid actor delay) + resume == 200 straight."""
     (td3,) = [c for c in RECIPES["appendix_e"].build()
               if c.label == "QTTD3 d=2" and c.env.id == "Hopper-v5"]  # fmt: skip
     config = apply_overrides(td3, [*TD3_RESUME, f"logging.root={tmp_path}"])
     straight = train(apply_overrides(config, ["total_steps=200"]), tmp_path / "straight")
-    first = train(apply_overrides(config, ["total_steps=130"]), tmp_path / "split")
-    assert first.step == 130
+    first = train(apply_overrides(config, ["total_steps=131"]), tmp_path / "split")
+    assert first.step == 131
     assert load_checkpoint(first.run_dir / CHECKPOINT_FILE)["algorithm"]["critic_steps"] == 99
     assert resume(tmp_path / "split", ["total_steps=200"]).step == 200
     a = load_checkpoint(straight.run_dir / CHECKPOINT_FILE)
     b = load_checkpoint(tmp_path / "split" / CHECKPOINT_FILE)
-    assert a["algorithm"]["critic_steps"] == b["algorithm"]["critic_steps"] == 200 - 32 + 1
+    assert a["algorithm"]["critic_steps"] == b["algorithm"]["critic_steps"] == 200 - 32
     for part in ("algorithm", "replay_buffer", "stream", "eval_env_rng", "rng", "evaluations"):
         assert_same_state(a[part], b[part], part)
     assert logged_metrics(straight.run_dir) == logged_metrics(tmp_path / "split")
