@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import signal
 from pathlib import Path
@@ -178,3 +179,13 @@ def test_cli_trains_seeds_vectorized_and_resumes_them(tmp_path: Path, capsys) ->
     resume = [arg for d in run_dirs for arg in ("--resume", str(d))]
     assert main(["train", *resume, "total_steps=60"]) == 0
     assert capsys.readouterr().out.count("completed at env step 60") == 2
+
+
+def test_the_update_benchmark_runs_and_reports_every_contender(capsys) -> None:
+    from bench.vectorized_update import main as bench_main
+
+    bench_main(["--seeds", "2", "--rounds", "1", "--eager-only", "--json"])
+    result = json.loads(capsys.readouterr().out)
+    assert set(result["ms_per_update_of_all_seeds"]) == {"separate_eager", "vectorized_eager"}
+    assert all(value > 0 for value in result["ms_per_update_of_all_seeds"].values())
+    assert result["time_over_fastest_separate"]["separate_eager"] == 1.0
