@@ -233,7 +233,9 @@ class Trainer:
             self._queued_batch = self.sample_update_batch()
         while not self.collect(bar):  # a dropped non-finite step: step again
             pass
-        self._run_update()  # the policy ran it after acting, unless the action was random
+        # a no-op once the policy has run it after acting (updates start after the random
+        # actions); here so that an update never depends on the collector calling the policy
+        self._run_update()
         if self._update_outputs is not None:
             self.record.add_metrics(self.step, self._update_outputs)
             self._update_outputs = None
