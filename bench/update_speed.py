@@ -85,15 +85,14 @@ def torchrl_buffer(data: dict[str, np.ndarray], device: str = "cpu", batch: int 
     return buffer
 
 
-def make_tqc_rl(
-    data,
+def make_updater(
     *,
     compile: bool,
     hidden_dtype: torch.dtype | None = None,
     device: str = "cpu",
     sizes: Sizes = PAPER,
-) -> Callable[[], None]:
-    """tqc_rl's :class:`~tqc_rl.update.Updater` (on CUDA with ``compile``: CUDA graphs)."""
+):
+    """tqc_rl's :class:`~tqc_rl.update.Updater` of a TQC loss with ``sizes`` (Hopper dims)."""
     from torchrl.data import Bounded
 
     from tqc_rl import TQCLoss, make_actor, make_critic
@@ -112,7 +111,19 @@ def make_tqc_rl(
     )
     loss = TQCLoss(actor, critic, top_quantiles_to_drop_per_net=sizes.drop)
     loss.make_value_estimator(gamma=0.99)
-    updater = Updater(loss, compile=compile)
+    return Updater(loss, compile=compile)
+
+
+def make_tqc_rl(
+    data,
+    *,
+    compile: bool,
+    hidden_dtype: torch.dtype | None = None,
+    device: str = "cpu",
+    sizes: Sizes = PAPER,
+) -> Callable[[], None]:
+    """tqc_rl's :class:`~tqc_rl.update.Updater` (on CUDA with ``compile``: CUDA graphs)."""
+    updater = make_updater(compile=compile, hidden_dtype=hidden_dtype, device=device, sizes=sizes)
     buffer = torchrl_buffer(data, device, sizes.batch)
     return lambda: updater.step(buffer.sample())
 

@@ -2,10 +2,10 @@
 ``VectorizedUpdater.step``, eager and compiled.
 
 Issue 16's small networks (actor and N = 2 critics of 2x256, M = 25, d = 2, batch 256,
-Hopper-v5 dimensions), random replay batches with the loss's reparameterisation draws,
-one torch thread unless ``--threads``. Rounds interleave the contenders; the median time
-of one update of all S seeds is printed (ms), and the ratios to the fastest separate way.
-Not a test.
+Hopper-v5 dimensions; ``bench.update_speed.make_updater``), random replay batches with the
+loss's reparameterisation draws, one torch thread unless ``--threads``. Rounds interleave
+the contenders; the median time of one update of all S seeds is printed (ms), and the
+ratios to the fastest separate way. Not a test.
 
     python -m bench.vectorized_update [--seeds 8] [--rounds 7] [--eager-only] [--json]
 """
@@ -19,44 +19,32 @@ import time
 from collections.abc import Callable, Sequence
 
 import torch
-from torchrl.data import Bounded
 
-from bench.update_speed import random_transitions, torchrl_buffer
-from tqc_rl import TQCLoss, make_actor, make_critic
-from tqc_rl.update import Updater, VectorizedUpdater
+from bench.update_speed import ACT_DIM, Sizes, make_updater, random_transitions, torchrl_buffer
+from tqc_rl.update import VectorizedUpdater
 
-OBS_DIM, ACT_DIM, BATCH = 11, 3, 256
-
-
-def small_updater(seed: int, compile: bool) -> Updater:
-    torch.manual_seed(seed)
-    spec = Bounded(-1.0, 1.0, (ACT_DIM,))
-    actor = make_actor(OBS_DIM, spec, num_cells=(256, 256))
-    critic = make_critic(OBS_DIM, ACT_DIM, n_critics=2, n_quantiles=25, num_cells=(256, 256))
-    loss = TQCLoss(actor, critic, top_quantiles_to_drop_per_net=2)
-    loss.make_value_estimator(gamma=0.99)
-    return Updater(loss, compile=compile)
+SMALL = Sizes(n_critics=2, critic_cells=(256, 256), actor_cells=(256, 256))
 
 
 def contenders(seeds: int, modes: Sequence[bool]) -> dict[str, Callable[[], object]]:
     """``name -> one update of every seed``, for each compile mode in ``modes``."""
-    buffer = torchrl_buffer(random_transitions(5000), "cpu", BATCH)
+    buffer = torchrl_buffer(random_transitions(5000), "cpu", SMALL.batch)
     batches = []
     for _ in range(seeds):
         batch = buffer.sample()
-        batch.set(("next", "action_noise"), torch.randn(BATCH, ACT_DIM))
-        batch.set("action_noise", torch.randn(BATCH, ACT_DIM))
+        batch.set(("next", "action_noise"), torch.randn(SMALL.batch, ACT_DIM))
+        batch.set("action_noise", torch.randn(SMALL.batch, ACT_DIM))
         batches.append(batch)
     stacked = torch.stack(batches)
     steps: dict[str, Callable[[], object]] = {}
     for compile in modes:
         mode = "compiled" if compile else "eager"
-        singles = [small_updater(seed, compile) for seed in range(seeds)]
+        singles = [make_updater(compile=compile, sizes=SMALL) for _ in range(seeds)]
         steps[f"separate_{mode}"] = lambda singles=singles: [
             updater.step(batch) for updater, batch in zip(singles, batches)
         ]
         vectorized = VectorizedUpdater(
-            [small_updater(seed, False) for seed in range(seeds)], compile=compile
+            [make_updater(compile=False, sizes=SMALL) for _ in range(seeds)], compile=compile
         )
         steps[f"vectorized_{mode}"] = lambda vectorized=vectorized: vectorized.step(stacked)
     return steps
