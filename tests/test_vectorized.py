@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 import signal
+from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
@@ -13,9 +14,20 @@ from helpers import tiny_run
 from test_train_resume import assert_same_state, logged_metrics, stored_replay, tiny_config
 
 from tqc_rl.cli import main
+from tqc_rl.sweep.runner import _train_runs
 from tqc_rl.train import train
-from tqc_rl.train.checkpoint import load_checkpoint
-from tqc_rl.train.rundir import CHECKPOINT_FILE, load_agent, read_config
+from tqc_rl.train.checkpoint import CheckpointError, load_checkpoint
+from tqc_rl.train.config import config_to_dict
+from tqc_rl.train.loop import Trainer
+from tqc_rl.train.rundir import (
+    CHECKPOINT_FILE,
+    EVALUATIONS_FILE,
+    LOCK_FILE,
+    SUMMARY_FILE,
+    hold_run,
+    load_agent,
+    read_config,
+)
 from tqc_rl.train.vectorized import (
     VectorizedTrainer,
     check_vectorizable,
@@ -116,6 +128,67 @@ def test_resume_with_a_seed_one_checkpoint_behind(four_seeds: list[Path], tmp_pa
         torch.testing.assert_close(
             load_checkpoint(ours.run_dir / CHECKPOINT_FILE)["algorithm"]["loss"],
             load_checkpoint(theirs / CHECKPOINT_FILE)["algorithm"]["loss"],
+            atol=1e-5,
+            rtol=1e-4,
+        )
+
+
+class Killed(Exception):
+    """The process dying at a checkpoint write (raised in its place)."""
+
+
+def evaluation_steps(run_dir: Path) -> list[int]:
+    lines = (run_dir / EVALUATIONS_FILE).read_text().splitlines()
+    return [int(line.split(",")[0]) for line in lines if line[:1].isdigit()]
+
+
+def test_a_sweep_retry_keeps_the_seeds_that_checkpointed(
+    four_seeds: list[Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A pack killed between its seeds' first checkpoints: the retry resumes seed 0 from
+    its checkpoint, starts seed 1 afresh in its emptied directory, catches it up to seed 0's
+    step, then trains both to the end."""
+    directories = [tmp_path / "seed0", tmp_path / "seed1"]
+    configs = [config_to_dict(c) for c in seed_configs(tmp_path, (0, 1), "eval.interval=20")]
+    reports: list[list[int]] = []
+
+    def attempt() -> None:
+        """One trial of the pack, holding its locks as ``run_trial`` does."""
+        reports.append([])
+        with ExitStack() as locks:
+            for directory in directories:
+                locks.enter_context(hold_run(directory))
+            _train_runs(directories, configs, lambda result: reports[-1].append(result["step"]))
+
+    save_checkpoint = Trainer.save_checkpoint
+
+    def killed_at_seed_1s_checkpoint(trainer: Trainer) -> None:
+        if trainer.config.seed == 1:
+            raise Killed
+        save_checkpoint(trainer)
+
+    monkeypatch.setattr(Trainer, "save_checkpoint", killed_at_seed_1s_checkpoint)
+    with pytest.raises(Killed):
+        attempt()
+    monkeypatch.undo()
+    assert load_checkpoint(directories[0] / CHECKPOINT_FILE)["step"] == 40
+    assert not (directories[1] / CHECKPOINT_FILE).exists()
+    assert evaluation_steps(directories[1]) == [20, 40]  # leftovers of a start that saved nothing
+    seed_0_evaluations = (directories[0] / EVALUATIONS_FILE).read_text()
+    assert evaluation_steps(directories[0]) == [20, 40] and reports == [[20, 40]]
+    with pytest.raises(CheckpointError, match="no checkpoint"):  # without configs, as before
+        resume_vectorized(directories)
+
+    attempt()
+    assert reports[-1] == [60]  # seed 0 went on from its checkpoint at 40, not from 0
+    assert (directories[0] / EVALUATIONS_FILE).read_text().startswith(seed_0_evaluations)
+    for directory, straight in zip(directories, four_seeds[:2], strict=True):
+        assert evaluation_steps(directory) == [20, 40, 60, 80]  # seed 1's leftovers emptied
+        assert json.loads((directory / SUMMARY_FILE).read_text())["env_steps"] == STEPS
+        assert (directory / LOCK_FILE).is_file() and read_config(directory).total_steps == STEPS
+        torch.testing.assert_close(
+            load_checkpoint(directory / CHECKPOINT_FILE)["algorithm"]["loss"],
+            load_checkpoint(straight / CHECKPOINT_FILE)["algorithm"]["loss"],
             atol=1e-5,
             rtol=1e-4,
         )

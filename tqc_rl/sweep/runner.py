@@ -47,7 +47,7 @@ from tqc_rl.train.rundir import (
     RunLockedError,
     hold_run,
 )
-from tqc_rl.train.vectorized import check_vectorizable, resume_vectorized, train_vectorized
+from tqc_rl.train.vectorized import check_vectorizable, resume_vectorized
 
 RAY_INSTALL_HINT = 'tqc-rl sweep needs Ray Tune: pip install "tqc-rl[ray]" (or "ray[tune]")'
 TUNE_DIR = "tune"  # <results>/<recipe>/tune/<experiment name>: Tune's bookkeeping
@@ -115,10 +115,17 @@ def _empty_run_dir(directory: Path) -> None:
 
 def _train_runs(directories: Sequence[Path], configs: Sequence[dict], report: Any) -> None:
     """Train or resume the runs in ``directories`` (their locks held) to the end: one run
-    alone, several vectorized. Seeds of a pack without a checkpoint all start afresh."""
-    resumed = all((directory / CHECKPOINT_FILE).is_file() for directory in directories)
-    for directory in directories:
-        if not resumed:
+    alone, several vectorized.
+
+    A run without a checkpoint starts afresh in its emptied directory (:func:`_empty_run_dir`)
+    and a run with one resumes from it. In a pack where only some seeds have a checkpoint
+    (a kill between the seeds' first checkpoints) the others start afresh, catch up to that
+    step and continue with them (:func:`~tqc_rl.train.vectorized.resume_vectorized`): no
+    checkpoint is deleted.
+    """
+    resumable = [(directory / CHECKPOINT_FILE).is_file() for directory in directories]
+    for directory, has_checkpoint in zip(directories, resumable, strict=True):
+        if not has_checkpoint:
             _empty_run_dir(directory)
         (directory / ERROR_FILE).unlink(missing_ok=True)
     markers = [directory / RUNNING_FILE for directory in directories]
@@ -133,11 +140,10 @@ def _train_runs(directories: Sequence[Path], configs: Sequence[dict], report: An
             report({"step": step, METRIC: mean, "return_std": std})
 
     try:
-        if len(directories) > 1 and resumed:
-            results = resume_vectorized(directories, on_evaluation=on_evaluation)
-        elif len(directories) > 1:
-            results = train_vectorized(train_configs, directories, on_evaluation=on_evaluation)
-        elif resumed:
+        if len(directories) > 1:
+            results = resume_vectorized(directories, configs=train_configs,
+                                        on_evaluation=on_evaluation)  # fmt: skip
+        elif resumable[0]:
             results = [resume(directories[0], on_evaluation=on_evaluation)]
         else:
             results = [train(train_configs[0], directories[0], on_evaluation=on_evaluation)]

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from tqc_rl.train.checkpoint import rng_state, set_rng_state
 from tqc_rl.train.config import TrainConfig, config_to_dict, validate_config
 from tqc_rl.train.loop import OnEvaluation, Trainer, TrainResult, training_session
-from tqc_rl.train.rundir import load_run, write_config
+from tqc_rl.train.rundir import CHECKPOINT_FILE, load_run, write_config
 from tqc_rl.update import Updater, VectorizedUpdater
 
 VECTORIZABLE_ALGORITHMS = ("tqc", "sac")
@@ -220,6 +220,7 @@ def resume_vectorized(
     run_dirs: Sequence[str | Path],
     overrides: Sequence[str] = (),
     *,
+    configs: Sequence[TrainConfig] | None = None,
     on_evaluation: OnEvaluation | None = None,
 ) -> list[TrainResult]:
     """Continue the seeds' runs in ``run_dirs`` together from their checkpoints.
@@ -229,11 +230,25 @@ def resume_vectorized(
     behind: those first train alone (vectorized among themselves, the same numbers to
     floating-point reassociation) up to the others' step and checkpoint there. Seeds at one
     step continue bit for bit as the uninterrupted run.
+
+    ``configs`` (one per run directory) lets directories without a checkpoint in (a sweep
+    retrying a pack killed before every seed's first checkpoint): such a seed starts afresh
+    from its entry, not overridden, in its directory (which should hold no leftovers: its
+    logs would be appended to) and catches up like a seed behind; when no seed has a
+    checkpoint, they all start together (:func:`train_vectorized`). Without ``configs`` a
+    missing checkpoint raises ``ValueError`` (:func:`~tqc_rl.train.rundir.load_run`).
     """
     run_dirs = [Path(run_dir) for run_dir in run_dirs]
-    loaded = [load_run(run_dir, overrides) for run_dir in run_dirs]
-    newest = max(state["step"] for _, state in loaded)
-    behind = [index for index, (_, state) in enumerate(loaded) if state["step"] < newest]
+    if configs is not None and len(configs) != len(run_dirs):
+        raise ValueError(f"configs must hold one config per run directory ({len(run_dirs)}), "
+                         f"got {len(configs)}")  # fmt: skip
+    given = [None] * len(run_dirs) if configs is None else list(configs)
+    loaded = [_load_or_start(d, overrides, c) for d, c in zip(run_dirs, given, strict=True)]
+    if all(state is None for _, state in loaded):
+        configs = [config for config, _ in loaded]
+        return train_vectorized(configs, run_dirs, on_evaluation=on_evaluation)
+    newest = max(state["step"] for _, state in loaded if state is not None)
+    behind = [i for i, (_, state) in enumerate(loaded) if state is None or state["step"] < newest]
     if behind:
         _catch_up([run_dirs[i] for i in behind], [loaded[i] for i in behind], newest)
         loaded = [load_run(run_dir, overrides) for run_dir in run_dirs]
@@ -244,17 +259,36 @@ def resume_vectorized(
     )
 
 
-def _catch_up(run_dirs: Sequence[Path], loaded: Sequence[tuple], step: int) -> None:
-    """Train the runs in ``run_dirs`` (checkpoints at one step) to ``step``; checkpoint."""
-    by_step: dict[int, list[int]] = {}
+def _load_or_start(
+    run_dir: Path, overrides: Sequence[str], config: TrainConfig | None
+) -> tuple[TrainConfig, dict | None]:
+    """``run_dir``'s config and checkpoint (:func:`load_run`), or ``config`` and ``None``
+    (a fresh start) when a ``config`` is given and ``run_dir`` has no checkpoint."""
+    if config is not None and not (run_dir / CHECKPOINT_FILE).is_file():
+        return config, None
+    return load_run(run_dir, overrides)
+
+
+def _catch_up(
+    run_dirs: Sequence[Path], loaded: Sequence[tuple[TrainConfig, dict | None]], step: int
+) -> None:
+    """Train the runs in ``run_dirs`` to env step ``step`` and checkpoint them there.
+
+    ``loaded`` holds each run's config and checkpoint, ``None`` for a run that starts
+    afresh. The runs whose checkpoints are at one step (and the fresh ones) train together,
+    vectorized, each group after recording its seeds' configs (as ``train`` and ``resume``
+    do).
+    """
+    groups: dict[int | None, list[int]] = {}
     for index, (_, state) in enumerate(loaded):
-        by_step.setdefault(state["step"], []).append(index)
-    for indices in by_step.values():
+        groups.setdefault(None if state is None else state["step"], []).append(index)
+    for start, indices in groups.items():
         configs = [loaded[i][0] for i in indices]
-        trainer = VectorizedTrainer(
-            configs, [run_dirs[i] for i in indices], [loaded[i][1] for i in indices]
-        )
+        states = None if start is None else [loaded[i][1] for i in indices]
+        trainer = VectorizedTrainer(configs, [run_dirs[i] for i in indices], states)
         try:
+            for seed_trainer in trainer.trainers:
+                write_config(seed_trainer.run_dir, seed_trainer.config)
             trainer.run(until=step)
             trainer.save_checkpoints()
         finally:
