@@ -10,7 +10,7 @@ from torchrl.data import Bounded, Categorical, Unbounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tqc_rl import QuantileCriticEnsemble, make_actor, make_critic
-from tqc_rl.modules import relu_from_output
+from tqc_rl.modules import ReLUFromOutput, make_deterministic_actor
 
 
 def separate_mlps(n: int, widths: list[int]) -> list[nn.Sequential]:
@@ -159,6 +159,7 @@ def test_actor_rejects_unbounded_or_discrete_specs():
 
 
 def test_relu_from_output_equals_torch_relu_values_and_gradients():
+    relu_from_output = ReLUFromOutput()
     x = torch.randn(4, 6, 9, generator=torch.Generator().manual_seed(5))
     x[0, 0, :3] = 0.0  # at 0 both give 0 and a zero gradient
     cotangent = torch.randn_like(x)
@@ -171,3 +172,37 @@ def test_relu_from_output_equals_torch_relu_values_and_gradients():
     # generate_vmap_rule: the same under torch.func.vmap of the gradient, as TorchRL uses it
     per_row = torch.func.vmap(torch.func.grad(lambda row: (relu_from_output(row) * 2).sum()))
     assert torch.equal(per_row(x[0]), 2 * (x[0] > 0).float())
+
+
+@pytest.mark.parametrize("vmapped", [False, True])
+def test_compiled_relu_from_output_equals_torch_relu(vmapped: bool):
+    # compiled, the forward runs in its straight-through form (what dynamo differentiates
+    # under torch.vmap, as VectorizedUpdater runs the loss): the same values and gradients
+    relu_from_output = ReLUFromOutput()
+    x = torch.randn(3, 5, 7, generator=torch.Generator().manual_seed(6))
+    x[0, 0, :3] = 0.0
+    weight = torch.randn(7, 7, generator=torch.Generator().manual_seed(7))
+
+    def loss(activation, rows):  # a layer after the ReLU, so its output is used
+        return (activation(rows) @ weight).square().sum()
+
+    def batched_loss(activation, x):
+        if vmapped:
+            return torch.vmap(lambda rows: loss(activation, rows))(x).sum()
+        return loss(activation, x)
+
+    compiled = torch.compile(batched_loss, fullgraph=True)
+    fast_x, plain_x = x.clone().requires_grad_(), x.clone().requires_grad_()
+    fast, plain = compiled(relu_from_output, fast_x), batched_loss(torch.relu, plain_x)
+    torch.testing.assert_close(fast, plain)
+    fast.backward()
+    plain.backward()
+    torch.testing.assert_close(fast_x.grad, plain_x.grad)
+    assert torch.equal(fast_x.grad[0, 0, :3], torch.zeros(3))
+
+
+def test_relu_networks_run_relu_from_output():
+    spec = Bounded(-1.0, 1.0, (2,))
+    for network in (make_actor(3, spec), make_deterministic_actor(3, spec), make_critic(3, 2)):
+        kinds = {type(module) for module in network.modules()}
+        assert ReLUFromOutput in kinds and nn.ReLU not in kinds

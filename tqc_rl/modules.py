@@ -93,15 +93,26 @@ class EnsembleLinear(nn.Module):
 class _ReLUFromOutput(torch.autograd.Function):
     """``relu`` whose backward reads its output: ``grad * sign(out)``.
 
-    Same values and gradients as ``torch.relu``. Under ``torch.compile`` on a CPU,
-    ``torch.relu``'s backward makes inductor store a boolean mask per activation, and in
-    torch 2.14 that store is scalar code, far slower than the ReLU itself (measured in
-    docs/training.md, ``python -m bench.kernels``). ``out`` is saved anyway (the next
-    layer's weight gradient needs it), so this backward costs no memory.
+    Same values and gradients as ``torch.relu`` (for finite inputs; see below). Under
+    ``torch.compile`` on a CPU, ``torch.relu``'s backward makes inductor store a boolean
+    mask per activation, and in torch 2.14 that store is scalar code, far slower than the
+    ReLU itself (measured in docs/training.md, ``python -m bench.kernels``). ``out`` is
+    saved anyway (the next layer's weight gradient needs it), so this backward costs no
+    memory.
+
+    Traced by ``torch.compile`` inside ``torch.vmap`` (:class:`~tqc_rl.update.VectorizedUpdater`),
+    dynamo differentiates the forward instead of calling :meth:`backward`, so while
+    compiling the forward is the straight-through form ``out + (x - x.detach()) * sign(out)``:
+    the same values and the same ``grad * sign(out)`` gradient, with no mask. An infinite
+    input gives NaN there instead of ``relu``'s ``inf`` or ``0``, where training has
+    diverged anyway (the loop's non-finite check stops it).
     """
 
     @staticmethod
     def forward(x: Tensor) -> Tensor:
+        if torch.compiler.is_compiling():
+            out = x.clamp_min(0).detach()
+            return out + (x - x.detach()) * out.sign()
         return x.clamp_min(0)
 
     @staticmethod
@@ -120,9 +131,17 @@ class _ReLUFromOutput(torch.autograd.Function):
         return grad * out.sign()
 
 
-def relu_from_output(x: Tensor) -> Tensor:
-    """``torch.relu(x)`` with the backward of :class:`_ReLUFromOutput`."""
-    return _ReLUFromOutput.apply(x)
+class ReLUFromOutput(nn.Module):
+    """``nn.ReLU`` with the backward of :class:`_ReLUFromOutput`; the critics and actors run
+    it for ``activation=nn.ReLU``."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        return _ReLUFromOutput.apply(x)
+
+
+def _fast_activation(activation: type[nn.Module]) -> type[nn.Module]:
+    """``activation``, with ``nn.ReLU`` replaced by :class:`ReLUFromOutput`."""
+    return ReLUFromOutput if activation is nn.ReLU else activation
 
 
 class QuantileCriticEnsemble(nn.Module):
@@ -140,7 +159,7 @@ class QuantileCriticEnsemble(nn.Module):
         n_quantiles: atoms per critic ``M >= 1`` (``1`` gives a plain Q ensemble).
         num_cells: hidden widths.
         activation: activation class, instantiated once; ``nn.ReLU`` runs as
-            :func:`relu_from_output` (the same function, a faster compiled backward).
+            :class:`ReLUFromOutput` (the same function, a faster compiled backward).
         hidden_dtype: opt-in lower precision for the hidden layers' matmuls, ``None``
             (the parameters' dtype) or ``torch.bfloat16``. Parameters, gradients, the last
             layer and the output stay in the parameters' dtype; see docs/training.md for
@@ -180,7 +199,7 @@ class QuantileCriticEnsemble(nn.Module):
             EnsembleLinear(n_critics, w_in, w_out, device=device, dtype=dtype)
             for w_in, w_out in zip(widths[:-1], widths[1:])
         )
-        self.activation = relu_from_output if activation is nn.ReLU else activation()
+        self.activation = _fast_activation(activation)()
         self.hidden_dtype = hidden_dtype
 
     def forward(self, *inputs: Tensor) -> Tensor:
@@ -283,7 +302,8 @@ def make_actor(
     (log-std clamped to ``[-20, 2]``); the action is ``tanh(u)`` rescaled to the spec's
     bounds, ``u ~ Normal(loc, scale)``. The log-prob (``action_log_prob``) scores the
     pre-tanh draw itself, so it stays exact when tanh saturates. The deterministic action
-    (``ExplorationType.DETERMINISTIC``) is ``tanh(loc)``, rescaled.
+    (``ExplorationType.DETERMINISTIC``) is ``tanh(loc)``, rescaled. ``activation=nn.ReLU``
+    runs as :class:`ReLUFromOutput`, as in the critics.
     """
     _check_positive("observation_dim", observation_dim)
     spec = _check_action_spec(action_spec)
@@ -295,7 +315,7 @@ def make_actor(
             in_features=observation_dim,
             out_features=2 * action_dim,
             num_cells=list(num_cells),
-            activation_class=activation,
+            activation_class=_fast_activation(activation),
             device=device,
         ),
         ClampedNormalParams(),
@@ -325,7 +345,7 @@ def make_deterministic_actor(
 
     Writes ``action = low + (high - low) (tanh(x) + 1) / 2`` (inside the spec's bounds);
     its ``spec`` holds ``action_spec`` under ``"action"``. For collection, wrap it with
-    :func:`make_exploration_policy`.
+    :func:`make_exploration_policy`. ``activation=nn.ReLU`` runs as :class:`ReLUFromOutput`.
     """
     spec = _check_action_spec(action_spec)
     if device is not None:
@@ -334,7 +354,7 @@ def make_deterministic_actor(
         in_features=observation_dim,
         out_features=spec.shape[-1],
         num_cells=list(num_cells),
-        activation_class=activation,
+        activation_class=_fast_activation(activation),
         device=device,
     )
     return SafeSequential(
