@@ -116,9 +116,9 @@ def test_cuda_graph_update_matches_eager_on_cuda() -> None:
         torch.set_float32_matmul_precision(previous)
 
 
-def _seed_loss(seed: int):
-    """``make_loss()`` with its networks drawn from ``seed``."""
-    loss = make_loss()
+def _seed_loss(seed: int, device: str = "cpu"):
+    """``make_loss(device)`` with its networks drawn from ``seed``."""
+    loss = make_loss(device)
     torch.manual_seed(seed)
     for module in (loss.actor_network, loss.qvalue_network):
         for layer in module.modules():
@@ -144,6 +144,7 @@ def test_vectorized_updater_equals_one_updater_per_seed(compile: bool) -> None:
     seeds = (0, 1, 2)
     alone = [Updater(_seed_loss(seed)) for seed in seeds]
     vectorized = VectorizedUpdater([Updater(_seed_loss(seed)) for seed in seeds], compile=compile)
+    assert not vectorized.cudagraphs  # CPU: compiled, not captured
     for step in range(4):
         expected = [updater.step(_noisy_batch(seed, step)) for seed, updater in zip(seeds, alone)]
         outputs = vectorized.step(torch.stack([_noisy_batch(seed, step) for seed in seeds]))
@@ -170,6 +171,36 @@ def test_vectorized_updater_equals_one_updater_per_seed(compile: bool) -> None:
         atol=1e-5,
         rtol=1e-5,
     )
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@torch._inductor.config.patch(fallback_random=True)
+def test_vectorized_cuda_graph_update_matches_one_updater_per_seed_on_cuda() -> None:
+    previous = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision("highest")
+    try:
+        seeds = (0, 1)
+        alone = [Updater(_seed_loss(seed, "cuda")) for seed in seeds]
+        updaters = [Updater(_seed_loss(seed, "cuda")) for seed in seeds]
+        vectorized = VectorizedUpdater(updaters, compile=True)
+        assert vectorized.cudagraphs
+        assert all(group["capturable"] for group in vectorized.optimizer.param_groups)
+        for step in range(CUDAGRAPH_WARMUP + 3):  # past the capture: the last 3 are replays
+            batches = [_noisy_batch(seed, step).to("cuda") for seed in seeds]
+            expected = [updater.step(batch) for updater, batch in zip(alone, batches)]
+            outputs = vectorized.step(torch.stack(batches))
+            for index, output in enumerate(expected):
+                for key in ("loss_qvalue", "loss_actor", "loss_alpha"):
+                    torch.testing.assert_close(
+                        outputs[index][key], output[key], rtol=1e-3, atol=1e-4
+                    )
+        for index, updater in enumerate(alone):
+            for key, value in updater.loss.state_dict().items():
+                torch.testing.assert_close(
+                    vectorized.losses[index].state_dict()[key], value, rtol=1e-3, atol=1e-4
+                )
+    finally:
+        torch.set_float32_matmul_precision(previous)
 
 
 def test_vectorized_updater_refuses_td3_and_loads_equal_steps_only() -> None:

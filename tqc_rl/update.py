@@ -39,6 +39,16 @@ def configure_tf32(device: torch.device | str, enabled: bool) -> None:
         torch.set_float32_matmul_precision("high" if enabled else "highest")
 
 
+def graph_replay(
+    update: Callable[[TensorDictBase], TensorDict], cudagraphs: bool
+) -> Callable[[TensorDictBase], TensorDict]:
+    """``update`` itself, or (``cudagraphs``) a fresh :class:`tensordict.nn.CudaGraphModule`
+    over it: captured after :data:`CUDAGRAPH_WARMUP` calls, then replayed."""
+    if not cudagraphs:
+        return update
+    return CudaGraphModule(update, in_keys=[], out_keys=[], warmup=CUDAGRAPH_WARMUP)
+
+
 @torch.compiler.disable
 def _eager_target_step(target_updater: SoftUpdate) -> None:
     """``target_updater.step()`` outside ``torch.compile``: dynamo would guard on every
@@ -115,13 +125,7 @@ class Updater:
         self.optimizer = torch.optim.Adam(groups, fused=fused, capturable=cudagraphs)
         self.target_updater = SoftUpdate(loss, tau=tau) if loss.delay_qvalue else None
         self._compiled = torch.compile(self._update) if compile else self._update
-        self._run = self._capture()
-
-    def _capture(self) -> Callable[[TensorDictBase], TensorDict]:
-        """The function :meth:`step` calls: a fresh CUDA graph wrapper, or the update."""
-        if not self.cudagraphs:
-            return self._compiled
-        return CudaGraphModule(self._compiled, in_keys=[], out_keys=[], warmup=CUDAGRAPH_WARMUP)
+        self._run = graph_replay(self._compiled, cudagraphs)
 
     def _update(self, batch: TensorDictBase) -> TensorDict:
         """The update itself: loss, backward, Adam step, target update; detached outputs."""
@@ -148,7 +152,7 @@ class Updater:
         """Load ``state``; a captured CUDA graph is dropped (Adam's state tensors are new)."""
         self.loss.load_state_dict(state["loss"])
         self.optimizer.load_state_dict(state["optimizer"])
-        self._run = self._capture()
+        self._run = graph_replay(self._compiled, self.cudagraphs)
 
 
 class TD3Updater(Updater):
@@ -240,7 +244,9 @@ class VectorizedUpdater:
             states (all empty, or loaded from checkpoints at one step) are carried over.
 
     Keyword Args:
-        compile: run the batched update through ``torch.compile``.
+        compile: run the batched update through ``torch.compile``; on CUDA it is also
+            captured as a CUDA graph and replayed, as :class:`Updater` does (its Adam is
+            then ``capturable``).
     """
 
     def __init__(self, updaters: Sequence[Updater], *, compile: bool = False) -> None:
@@ -263,8 +269,10 @@ class VectorizedUpdater:
         for index, seed_leaves in enumerate(leaves):  # each seed's tensors become views
             for key, leaf in seed_leaves.items(True, True):
                 leaf.data = self.params.get(key).data[index]
+        self.cudagraphs = compile and first.device.type == "cuda"
         groups = [
             {**{k: v for k, v in group.items() if k != "params"},
+             "capturable": self.cudagraphs,  # step counts on the device, for the capture
              "params": [self.params.get(key_of[id(p)]) for p in group["params"]]}
             for group in first.optimizer.param_groups
         ]  # fmt: skip
@@ -272,6 +280,7 @@ class VectorizedUpdater:
         self._load_seed_optimizers([updater.optimizer for updater in updaters])
         self.target_pairs = self._target_pairs()
         self._compiled = torch.compile(self._update) if compile else self._update
+        self._run = graph_replay(self._compiled, self.cudagraphs)
 
     def _target_pairs(self) -> tuple[list[Tensor], list[Tensor]]:
         """(stacked target critic parameters, the stacked critic parameters they follow)."""
@@ -328,9 +337,10 @@ class VectorizedUpdater:
     def step(self, batch: TensorDictBase) -> TensorDict:
         """One update of every seed on ``batch`` ``[S, B]``; the outputs, ``[S]``, detached.
 
-        ``batch`` must hold ``action_noise`` ``[S, B, A]`` and ``("next", "action_noise")``.
+        ``batch`` must hold ``action_noise`` ``[S, B, A]`` and ``("next", "action_noise")``
+        (with CUDA graphs: the same keys and shapes every call).
         """
-        return self._compiled(batch)
+        return self._run(batch)
 
 
 @torch.compiler.disable
