@@ -13,7 +13,9 @@ adds the matmuls an exact update cannot avoid, timed alone: the two 512x512 laye
 5 critics run forward on the batch, on the next batch (target) and on the actor's actions,
 backward to their weights once (critic loss) and backward to their inputs twice (critic
 loss, actor loss): 12 ``[5, 256, 512] x [5, 512, 512]`` products, about 8.05 GFLOP. Its
-updates/s bound any fp32 implementation of this update from above.
+updates/s bound any fp32 implementation of this update from above. It also adds
+``all_matmuls``: every matmul of the exact update (those 12, the critics' first and last
+layers and the actor's, 34 products), timed alone, a tighter bound.
 """
 
 from __future__ import annotations
@@ -147,6 +149,49 @@ def make_matmul_floor() -> Callable[[], None]:
     return step
 
 
+def make_all_matmuls() -> Callable[[], None]:
+    """Every matmul of one exact update at Table 5's sizes, nothing else (34 products).
+
+    Critics (widths 14-512-512-512-25, N = 5): forward on the batch, the next batch and the
+    actor's actions (12); weight gradients of the critic loss (4); input gradients of the
+    critic loss (3, the first layer's input needs none) and of the actor loss (4). Actor
+    (widths 11-256-256-6): forward on the next and the current observations (6); weight
+    gradients (3); input gradients (2). The ``--floor`` products are 12 of these.
+    """
+    generator = torch.Generator().manual_seed(0)
+    batch, n = PAPER.batch, PAPER.n_critics
+
+    def randn(*shape: int) -> torch.Tensor:
+        return torch.randn(*shape, generator=generator)
+
+    critic = (OBS_DIM + ACT_DIM, *PAPER.critic_cells, PAPER.n_quantiles)
+    actor = (OBS_DIM, *PAPER.actor_cells, 2 * ACT_DIM)
+    critic_layers = [
+        (randn(n, batch, w_in), randn(n, w_in, w_out), randn(n, 1, w_out), randn(n, batch, w_out))
+        for w_in, w_out in zip(critic[:-1], critic[1:])
+    ]  # (input, weight, bias, output gradient) per layer
+    actor_layers = [
+        (randn(batch, w_in), randn(w_out, w_in), randn(w_out), randn(batch, w_out))
+        for w_in, w_out in zip(actor[:-1], actor[1:])
+    ]
+
+    def step() -> None:
+        for x, weight, bias, _ in critic_layers * 3:
+            torch.baddbmm(bias, x, weight)
+        for x, _, _, grad in critic_layers:
+            torch.bmm(x.transpose(1, 2), grad)
+        for _, weight, _, grad in critic_layers[1:] + critic_layers:
+            torch.bmm(grad, weight.transpose(1, 2))
+        for x, weight, bias, _ in actor_layers * 2:
+            torch.addmm(bias, x, weight.T)
+        for x, _, _, grad in actor_layers:
+            torch.mm(grad.T, x)
+        for _, weight, _, grad in actor_layers[1:]:
+            torch.mm(grad, weight)
+
+    return step
+
+
 def make_torchrl(
     data, *, compile: bool = False, device: str = "cpu", sizes: Sizes = PAPER
 ) -> Callable[[], None]:
@@ -273,7 +318,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--json", action="store_true", help="print updates/s as JSON")
     parser.add_argument("--no-eager", action="store_true", help="skip the tqc_rl eager row")
     parser.add_argument("--bf16", action="store_true", help="add tqc_rl with bf16 hidden layers")
-    parser.add_argument("--floor", action="store_true", help="add the exact update's matmuls")
+    parser.add_argument(
+        "--floor",
+        action="store_true",
+        help="add the exact update's matmuls: the 12 big ones, and all",
+    )
     args = parser.parse_args(argv)
     if args.rounds < 1 or args.updates < 1:
         parser.error("--rounds and --updates must be >= 1")
@@ -292,6 +341,7 @@ def main(argv: list[str] | None = None) -> None:
         contenders["tqc_rl_bf16"] = make_tqc_rl(data, compile=True, hidden_dtype=torch.bfloat16)
     if args.floor:
         contenders["matmul_floor"] = make_matmul_floor()
+        contenders["all_matmuls"] = make_all_matmuls()
     for name, step in contenders.items():  # warm-up (compilation for tqc_rl)
         for _ in range(3 if name != "sb3_contrib" else 1):
             step()

@@ -1,0 +1,38 @@
+"""bench.update_speed's matmul bounds count the matmuls a real update runs."""
+
+from torch.profiler import profile
+
+from bench.update_speed import (
+    PAPER,
+    make_all_matmuls,
+    make_updater,
+    random_transitions,
+    torchrl_buffer,
+)
+
+MATMULS = {"aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm"}
+
+
+def matmul_flops(step) -> tuple[int, int]:
+    """(number of matmul ops, their multiply-adds) that ``step()`` runs."""
+    with profile(record_shapes=True) as prof:
+        step()
+    count, flops = 0, 0
+    for event in prof.events():
+        if event.name not in MATMULS:
+            continue
+        shapes = [s for s in event.input_shapes if len(s) >= 2]
+        a, b = shapes[-2:]  # the two factors (addmm / baddbmm lead with the bias)
+        batch = a[0] if len(a) == 3 else 1
+        count += 1
+        flops += batch * a[-2] * a[-1] * b[-1]
+    return count, flops
+
+
+def test_all_matmuls_are_the_matmuls_of_one_eager_update() -> None:
+    updater = make_updater(compile=False, sizes=PAPER)
+    batch = torchrl_buffer(random_transitions(1000), "cpu", PAPER.batch).sample()
+    updater.step(batch.clone())  # Adam's lazy state
+    update = matmul_flops(lambda: updater.step(batch.clone()))
+    assert update == matmul_flops(make_all_matmuls())
+    assert update[0] == 34
