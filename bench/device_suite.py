@@ -15,8 +15,8 @@ Each line is ``{"figure", "value", "unit", "device", "settings"}``.
 - ``..._vs_faster_peer``: tqc_rl's figure over the faster peer's, from the same run.
 - ``total_env_steps_per_s/S=<S>``: tqc_rl with S = 1, 4, 16 seeds in one process, all
   seeds' env steps counted; S = 1 is the end-to-end figure, S > 1 runs
-  :class:`~tqc_rl.train.vectorized.VectorizedTrainer` (its update compiled when the
-  budget compiles, without a CUDA graph).
+  :class:`~tqc_rl.train.vectorized.VectorizedTrainer` (when the budget compiles, its
+  update is compiled and, on CUDA, captured as one CUDA graph).
 - ``tf32_atom_error``: how far TF32 matmuls move the critic's atoms (largest atom error
   over the largest atom) and its critic-loss gradient (cosine); on a CPU, TF32 is
   emulated (matmul inputs rounded to TF32's 10-bit mantissa, fp32 accumulation).
