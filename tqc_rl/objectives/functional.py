@@ -97,7 +97,10 @@ class _QuantileHuberMean(torch.autograd.Function):
         slope = weight.mul_(clipped)
         # out of place: torch.compile of a vmapped loss (VectorizedUpdater) traces this
         # forward with autograd, which an in-place update of delta would break
-        per_element = (slope * torch.sub(delta, clipped, alpha=0.5)).mean(dim=(-3, -2, -1))
+        # both reductions over K alone, so that inductor fuses them into one pass over
+        # delta without storing it; then the mean over N, M
+        per_atom = (slope * torch.sub(delta, clipped, alpha=0.5)).sum(dim=-1)  # [..., N, M]
+        per_element = per_atom.mean(dim=(-2, -1)) / delta.shape[-1]
         count = delta.shape[-3] * delta.shape[-2] * delta.shape[-1]
         return per_element, slope.sum(dim=-1) / count
 
