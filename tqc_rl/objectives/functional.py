@@ -97,8 +97,8 @@ class _QuantileHuberMean(torch.autograd.Function):
         slope = weight.mul_(clipped)
         # out of place: torch.compile of a vmapped loss (VectorizedUpdater) traces this
         # forward with autograd, which an in-place update of delta would break
-        # both reductions over K alone, so that inductor fuses them into one pass over
-        # delta without storing it; then the mean over N, M
+        # both reductions over K alone, so that inductor computes them in one fused pass
+        # over delta (docs/training.md: 8% -> 6% of the compiled update); then over N, M
         per_atom = (slope * torch.sub(delta, clipped, alpha=0.5)).sum(dim=-1)  # [..., N, M]
         per_element = per_atom.mean(dim=(-2, -1)) / delta.shape[-1]
         count = delta.shape[-3] * delta.shape[-2] * delta.shape[-1]
