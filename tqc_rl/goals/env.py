@@ -27,9 +27,9 @@ from torchrl.envs import CatTensors, TransformedEnv
 from torchrl.envs.gym_like import BaseInfoDictReader
 
 from tqc_rl.train.env import make_env
+from tqc_rl.train.evaluate import SUCCESS_KEY
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
-SUCCESS_KEY = "is_success"
 # Packages that register goal envs with Gymnasium on import (optional: the robotics extra).
 GOAL_ENV_PACKAGES = ("panda_gym", "gymnasium_robotics")
 
