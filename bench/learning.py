@@ -312,17 +312,17 @@ def run_tqc_rl(run_dir: Path, lib: str, task: str, seed: int, settings: Settings
     import tqc_rl.train.loop as loop
 
     timing = Timing(run_dir)
-    evaluate = loop.evaluate_policy
+    evaluate = loop.evaluate
 
     def timed_evaluate(*args: Any, **kwargs: Any) -> Any:
         started = time.perf_counter()
-        returns = evaluate(*args, **kwargs)
+        evaluation = evaluate(*args, **kwargs)
         before = len(read_evaluations(run_dir))  # the loop appends this one afterwards
         timing.record(before, time.perf_counter() - started)
         _crash((before + 1) * settings.eval_interval, crash_after)
-        return returns
+        return evaluation
 
-    loop.evaluate_policy = timed_evaluate  # the loop looks it up at each evaluation
+    loop.evaluate = timed_evaluate  # the loop looks it up at each evaluation
     if (run_dir / CHECKPOINT_FILE).is_file():
         result = loop.resume(run_dir, [f"total_steps={settings.steps}"])
     else:

@@ -10,4 +10,5 @@ name to this folder, so a checkout runs its recipes once installed that way.
 """
 
 # The order of `tqc-rl list`: these first, then the others (the studies) by name.
-LISTED_FIRST = ("hopper", "halfcheetah", "walker2d", "ant", "humanoid", "quick")
+LISTED_FIRST = ("hopper", "halfcheetah", "walker2d", "ant", "humanoid", "quick",
+                "panda_reach", "panda_push", "fetch_reach", "fetch_push", "point_maze")  # fmt: skip

@@ -58,8 +58,10 @@ def test_recipe_smoke_run(name: str, smoke_runs: dict[str, Path]) -> None:
 def test_recipes_are_the_modules_of_the_recipes_folder() -> None:
     files = {path.stem for path in RECIPES_DIR.glob("*.py") if not path.stem.startswith("_")}
     assert set(RECIPES) == files
-    assert list(RECIPES)[:6] == ["hopper", "halfcheetah", "walker2d", "ant", "humanoid", "quick"]
-    assert list(RECIPES)[6:] == sorted(files - set(list(RECIPES)[:6]))
+    first = ["hopper", "halfcheetah", "walker2d", "ant", "humanoid", "quick",
+             "panda_reach", "panda_push", "fetch_reach", "fetch_push", "point_maze"]  # fmt: skip
+    assert list(RECIPES)[: len(first)] == first
+    assert list(RECIPES)[len(first) :] == sorted(files - set(first))
 
 
 def test_paper_recipes_use_table_5_and_6() -> None:

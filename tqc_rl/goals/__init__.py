@@ -1,6 +1,7 @@
 """Goal-conditioned TQC: goal envs, hindsight relabelling, success rate, normalisation.
 
-Components only so far (the training loop does not use them yet): see ``docs/goals.md``.
+The training loop uses them for a goal env (``her.*``, ``networks.normalize_observations``);
+see ``docs/goals.md``.
 """
 
 from tqc_rl.goals.env import (
@@ -14,12 +15,14 @@ from tqc_rl.goals.env import (
     goal_observation,
     goal_reward_fn,
     goal_terminated_fn,
+    is_goal_env,
+    make_any_env,
     make_goal_env,
     max_episode_steps,
     register_goal_envs,
 )
 from tqc_rl.goals.her import HER_KEYS, STRATEGIES, HindsightRelabeller
-from tqc_rl.goals.normalize import RunningNormalizer
+from tqc_rl.goals.normalize import RunningNormalizer, normalized_policy
 from tqc_rl.goals.success import episode_success, evaluate_success, success_rate
 
 __all__ = [
@@ -39,8 +42,11 @@ __all__ = [
     "goal_observation",
     "goal_reward_fn",
     "goal_terminated_fn",
+    "is_goal_env",
+    "make_any_env",
     "make_goal_env",
     "max_episode_steps",
+    "normalized_policy",
     "register_goal_envs",
     "success_rate",
 ]

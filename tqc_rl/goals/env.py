@@ -30,6 +30,7 @@ from tqc_rl.train.env import make_env
 from tqc_rl.train.evaluate import SUCCESS_KEY
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+INFO_SUCCESS_KEYS = ("is_success", "success")  # where goal envs put their success flag
 # Packages that register goal envs with Gymnasium on import (optional: the robotics extra).
 GOAL_ENV_PACKAGES = ("panda_gym", "gymnasium_robotics")
 
@@ -55,9 +56,11 @@ def register_goal_envs() -> list[str]:
 class SuccessReader(BaseInfoDictReader):
     """Writes the info dict's success flag as a boolean ``is_success`` entry ``[1]``.
 
-    TorchRL's ``default_info_dict_reader`` expects array values and fails on the plain
-    Python ``bool`` panda-gym returns; this reader takes a bool, a number or an array.
-    A step whose info has no flag (the reset) writes ``False``.
+    The flag is the info's first key of :data:`INFO_SUCCESS_KEYS` (panda-gym and the Fetch
+    tasks say ``is_success``, the mazes ``success``). TorchRL's
+    ``default_info_dict_reader`` expects array values and fails on the plain Python
+    ``bool`` panda-gym returns; this reader takes a bool, a number or an array. A step
+    whose info has no flag (the reset) writes ``False``.
     """
 
     def __init__(self, key: str = SUCCESS_KEY) -> None:
@@ -65,7 +68,8 @@ class SuccessReader(BaseInfoDictReader):
         self._info_spec = Composite({key: Categorical(2, shape=(1,), dtype=torch.bool)}, shape=())
 
     def __call__(self, info_dict: dict[str, Any], tensordict: TensorDictBase) -> TensorDictBase:
-        flag = bool(np.asarray(info_dict.get(self.key, False)).reshape(-1)[0])
+        found = next((info_dict[key] for key in INFO_SUCCESS_KEYS if key in info_dict), False)
+        flag = bool(np.asarray(found).reshape(-1)[0])
         return tensordict.set(self.key, torch.tensor([flag]))
 
     @property
@@ -83,6 +87,43 @@ def _gym_env(env: TransformedEnv) -> gymnasium.Env:
     return env.base_env._env
 
 
+def is_goal_env(env: TransformedEnv) -> bool:
+    """Whether ``env``'s Gymnasium observation space is a Dict holding :data:`GOAL_KEYS`."""
+    space = _gym_env(env).observation_space
+    return isinstance(space, gymnasium.spaces.Dict) and set(space.spaces).issuperset(GOAL_KEYS)
+
+
+class SeededResets(gymnasium.Wrapper):
+    """Seeds each unseeded reset from the env's own generator.
+
+    panda-gym 3 draws its task's generator anew from OS entropy at every ``reset()``
+    without a seed, so only a seeded env's first episode is reproducible, and a checkpointed
+    episode cannot be replayed (:class:`~tqc_rl.train.env.EpisodeReplay`). With this wrapper
+    an unseeded reset is ``reset(seed=s)`` with ``s`` drawn from ``env.unwrapped.np_random``
+    (which that reset then reseeds with ``s``): the episodes follow from the first seed.
+    """
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is None:
+            seed = int(self.env.unwrapped.np_random.integers(2**31 - 1))
+        return self.env.reset(seed=seed, options=options)
+
+
+def _reseeds_every_reset(env: gymnasium.Env) -> bool:
+    """Whether ``env`` is a panda-gym env (see :class:`SeededResets`)."""
+    return type(env.unwrapped).__module__.startswith("panda_gym.")
+
+
+def _with_goal_entries(env: TransformedEnv) -> TransformedEnv:
+    """``env`` with the ``is_success`` entry and :func:`goal_observation` (and, for
+    panda-gym, :class:`SeededResets`)."""
+    if _reseeds_every_reset(_gym_env(env)):
+        env.base_env._env = SeededResets(_gym_env(env))
+    env.base_env.set_info_dict_reader(SuccessReader())
+    env.append_transform(goal_observation())
+    return env
+
+
 def make_goal_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
     """:func:`~tqc_rl.train.env.make_env` of a goal env, with :func:`goal_observation`
     and the ``is_success`` entry (:class:`SuccessReader`).
@@ -92,20 +133,29 @@ def make_goal_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
     ``ValueError`` (naming ``env.id``) for an env without a Dict observation of
     :data:`GOAL_KEYS`, besides ``make_env``'s own errors.
     """
-    if env_id not in gymnasium.registry:
-        register_goal_envs()
-    env = make_env(env_id, seed, **gym_kwargs)
-    space = _gym_env(env).observation_space
-    keys = set(space.spaces) if isinstance(space, gymnasium.spaces.Dict) else set()
-    if not keys.issuperset(GOAL_KEYS):
+    env = _make_registered_env(env_id, seed, **gym_kwargs)
+    if not is_goal_env(env):
         env.close()
         raise ValueError(
             f"env.id: {env_id!r} is not a goal env (its observation is not a Dict with "
             f"{', '.join(GOAL_KEYS)})"
         )
-    env.base_env.set_info_dict_reader(SuccessReader())
-    env.append_transform(goal_observation())
-    return env
+    return _with_goal_entries(env)
+
+
+def make_any_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
+    """The env a training run of ``env_id`` uses: :func:`make_goal_env` for a goal env
+    (:func:`is_goal_env`), else :func:`~tqc_rl.train.env.make_env`."""
+    env = _make_registered_env(env_id, seed, **gym_kwargs)
+    return _with_goal_entries(env) if is_goal_env(env) else env
+
+
+def _make_registered_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
+    """:func:`~tqc_rl.train.env.make_env`, after :func:`register_goal_envs` when Gymnasium
+    does not know ``env_id``."""
+    if env_id not in gymnasium.registry:
+        register_goal_envs()
+    return make_env(env_id, seed, **gym_kwargs)
 
 
 def goal_dim(env: TransformedEnv) -> int:

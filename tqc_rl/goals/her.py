@@ -33,10 +33,20 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 from torchrl.data import TensorDictReplayBuffer
+from torchrl.envs import TransformedEnv
 
-from tqc_rl.goals.env import RewardFn, TerminatedFn
+from tqc_rl.goals.env import (
+    GOAL_KEYS,
+    RewardFn,
+    TerminatedFn,
+    goal_dim,
+    goal_reward_fn,
+    goal_terminated_fn,
+    is_goal_env,
+    max_episode_steps,
+)
+from tqc_rl.train.config import HER_STRATEGIES as STRATEGIES
 
-STRATEGIES = ("future", "final", "episode")
 # What a transition needs beyond tqc_rl.train.env.TRANSITION_KEYS to be relabelled.
 HER_KEYS = ("step_count", ("next", "achieved_goal"))
 
@@ -75,6 +85,29 @@ class HindsightRelabeller:
         for name in ("n_sampled_goal", "goal_dim", "max_episode_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    @classmethod
+    def for_env(
+        cls, env: TransformedEnv, strategy: str = "future", n_sampled_goal: int = 4
+    ) -> HindsightRelabeller:
+        """The relabeller of a goal env (:func:`~tqc_rl.goals.env.make_goal_env`): its
+        reward, goal size, time limit and termination on success.
+
+        Raises ``ValueError`` naming ``her.enabled`` for an env that is not a goal env.
+        """
+        if not is_goal_env(env):
+            raise ValueError(
+                f"her.enabled=true needs a goal env (a Dict observation with "
+                f"{', '.join(GOAL_KEYS)}), and {env.base_env._env.spec.id!r} is not one"
+            )
+        return cls(
+            goal_reward_fn(env),
+            goal_dim(env),
+            max_episode_steps(env),
+            strategy=strategy,
+            n_sampled_goal=n_sampled_goal,
+            terminated_fn=goal_terminated_fn(env),
+        )
 
     @property
     def her_ratio(self) -> float:

@@ -24,7 +24,12 @@ evaluation env.
 from __future__ import annotations
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict.nn import (
+    ProbabilisticTensorDictSequential,
+    TensorDictModule,
+    TensorDictModuleBase,
+    TensorDictSequential,
+)
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 from torchrl.envs import ObservationNorm
@@ -81,3 +86,18 @@ class RunningNormalizer(nn.Module):
         return ObservationNorm(
             loc=self.mean.float(), scale=scale.float(), in_keys=[key], standard_normal=True
         )
+
+
+def normalized_policy(
+    policy: TensorDictModuleBase, normalizer: RunningNormalizer
+) -> TensorDictModuleBase:
+    """``policy`` reading ``observation`` normalised by ``normalizer`` (its parameters and
+    the normaliser's statistics shared, not copied).
+
+    A probabilistic actor stays one (a ``ProbabilisticTensorDictSequential`` whose
+    ``get_dist`` normalises first), so acting and evaluation treat it as the actor.
+    """
+    normalize = normalizer.as_module()
+    if isinstance(policy, ProbabilisticTensorDictSequential):
+        return ProbabilisticTensorDictSequential(normalize, *policy.module)
+    return TensorDictSequential(normalize, policy)

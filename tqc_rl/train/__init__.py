@@ -1,45 +1,42 @@
-"""Training: config, recipes, the loop, the run directory, evaluation, checkpoints, the CLI."""
+"""Training: config, recipes, the loop, the run directory, evaluation, checkpoints, the CLI.
 
-from tqc_rl.train.algorithms import Algorithm, EnvSpecs, build_algorithm
-from tqc_rl.train.checkpoint import CheckpointError
-from tqc_rl.train.config import TrainConfig, apply_overrides, validate_config
-from tqc_rl.train.loop import Trainer, TrainingDivergedError, TrainResult, resume, train
-from tqc_rl.train.rundir import RunLockedError, TrainedAgent, load_agent, load_run
-from tqc_rl.train.vectorized import VectorizedTrainer, resume_vectorized, train_vectorized
+The names below are imported from their modules on first use, so that importing one
+module of this package (``tqc_rl.train.env``, say, which :mod:`tqc_rl.goals` builds on)
+does not import the loop, which builds on :mod:`tqc_rl.goals`.
+"""
 
-_RECIPE_NAMES = ("RECIPES", "Recipe", "get_recipe")
+import importlib
+
+_MODULE_OF = {
+    "Algorithm": "algorithms",
+    "EnvSpecs": "algorithms",
+    "build_algorithm": "algorithms",
+    "CheckpointError": "checkpoint",
+    "TrainConfig": "config",
+    "apply_overrides": "config",
+    "validate_config": "config",
+    "Trainer": "loop",
+    "TrainingDivergedError": "loop",
+    "TrainResult": "loop",
+    "resume": "loop",
+    "train": "loop",
+    "RECIPES": "recipes",
+    "Recipe": "recipes",
+    "get_recipe": "recipes",
+    "RunLockedError": "rundir",
+    "TrainedAgent": "rundir",
+    "load_agent": "rundir",
+    "load_run": "rundir",
+    "VectorizedTrainer": "vectorized",
+    "resume_vectorized": "vectorized",
+    "train_vectorized": "vectorized",
+}
 
 
 def __getattr__(name: str):
-    """The recipe registry, imported on first use: recipes import this package's config."""
-    if name in _RECIPE_NAMES:
-        from tqc_rl.train import recipes
-
-        return getattr(recipes, name)
+    if name in _MODULE_OF:
+        return getattr(importlib.import_module(f"{__name__}.{_MODULE_OF[name]}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = [
-    "RECIPES",
-    "Algorithm",
-    "CheckpointError",
-    "EnvSpecs",
-    "Recipe",
-    "RunLockedError",
-    "TrainConfig",
-    "TrainResult",
-    "TrainedAgent",
-    "Trainer",
-    "TrainingDivergedError",
-    "VectorizedTrainer",
-    "apply_overrides",
-    "build_algorithm",
-    "get_recipe",
-    "load_agent",
-    "load_run",
-    "resume",
-    "resume_vectorized",
-    "train",
-    "train_vectorized",
-    "validate_config",
-]
+__all__ = sorted(_MODULE_OF)

@@ -17,6 +17,7 @@ from torch import Tensor
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from tqc_rl.goals.normalize import RunningNormalizer, normalized_policy
 from tqc_rl.modules import (
     make_actor,
     make_critic,
@@ -42,7 +43,9 @@ class EnvSpecs:
 class Algorithm(NamedTuple):
     """The trainable parts of a run.
 
-    ``policy`` is the actor the loss trains; evaluation runs it under
+    ``policy`` is the actor the loss trains, reading observations through ``normalizer``
+    when there is one (:func:`~tqc_rl.goals.normalized_policy`; the loss's actor reads
+    batches the loop normalised); evaluation runs it under
     ``ExplorationType.DETERMINISTIC``, and the loop collects with
     :meth:`exploratory_action`. ``exploration_sigma`` is the Gaussian exploration noise of
     a deterministic actor (TD3), ``None`` for a stochastic one. ``updater.step(batch)``
@@ -53,6 +56,7 @@ class Algorithm(NamedTuple):
     policy: TensorDictModuleBase
     updater: Updater
     exploration_sigma: float | None = None
+    normalizer: RunningNormalizer | None = None
 
     def exploratory_action(self, observation: TensorDictBase, noise: Tensor) -> Tensor:
         """The collecting action ``[*B, A]`` at ``observation`` ``[*B]`` for the standard
@@ -80,6 +84,8 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
       when ``M > 1``, truncated when ``d`` is not ``None``, pooled with ``loss.pooled``) and
       the delayed :class:`~tqc_rl.objectives.TD3Updater`; it explores with Gaussian noise.
 
+    With ``networks.normalize_observations``, a
+    :class:`~tqc_rl.goals.RunningNormalizer` of the observations comes with them.
     Every size and constant comes from the config (``validate_config`` checks that they fit
     together); the others are Adam and SoftUpdate with ``optim.*`` (``optim.tf32`` sets the
     process's CUDA matmul precision).
@@ -138,4 +144,8 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
     else:
         updater = Updater(loss, alpha_lr=optim.alpha_lr, **rates)
     sigma = TD3_EXPLORATION_SIGMA if config.algorithm == "td3" else None
-    return Algorithm(policy=actor, updater=updater, exploration_sigma=sigma)
+    if not nets.normalize_observations:
+        return Algorithm(policy=actor, updater=updater, exploration_sigma=sigma)
+    normalizer = RunningNormalizer(specs.observation_dim).to(device)
+    policy = normalized_policy(actor, normalizer)
+    return Algorithm(policy, updater, exploration_sigma=sigma, normalizer=normalizer)

@@ -257,7 +257,8 @@ class RunParts:
     counters); ``generator`` draws the loop's random numbers; ``replay`` saves ``buffer``
     (shard files it writes as a side effect: commit them after the checkpoint is written);
     ``env``'s ``state_dict`` carries its episode (:class:`~tqc_rl.train.env.EpisodeReplay`),
-    which its next reset replays.
+    which its next reset replays; ``normalizer`` holds the observation statistics
+    (``None`` without ``networks.normalize_observations``).
     """
 
     updater: Any
@@ -267,6 +268,7 @@ class RunParts:
     env: TransformedEnv
     eval_env: TransformedEnv
     record: RunRecord
+    normalizer: torch.nn.Module | None = None
 
 
 def run_state(step: int, parts: RunParts) -> dict[str, Any]:
@@ -279,6 +281,7 @@ def run_state(step: int, parts: RunParts) -> dict[str, Any]:
         "replay_buffer": parts.replay.state_dict(parts.buffer),
         "env": parts.env.state_dict(),
         "eval_env_rng": gym_rng_state(parts.eval_env),
+        "normalizer": None if parts.normalizer is None else parts.normalizer.state_dict(),
         "rng": rng_state(),
         **parts.record.state_dict(),
     }
@@ -292,6 +295,8 @@ def load_run_state(state: dict[str, Any], parts: RunParts) -> int:
     parts.buffer.set_rng(parts.generator)  # the buffer's load installed a copy of it
     parts.env.load_state_dict(state["env"])
     set_gym_rng_state(parts.eval_env, state["eval_env_rng"])
+    if parts.normalizer is not None:
+        parts.normalizer.load_state_dict(state["normalizer"])
     parts.record.load_state_dict(state)
     set_rng_state(state["rng"])
     return state["step"]

@@ -18,10 +18,10 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from tqc_rl.cli import EXIT_RUN_IN_USE, EXIT_WRITE_FAILED, Command, UsageError, add_run_dirs
+from tqc_rl.goals.env import make_any_env
 from tqc_rl.overrides import split_override, to_yaml
 from tqc_rl.train.config import TrainConfig, apply_overrides, parse_seeds, validate_config
-from tqc_rl.train.env import make_env
-from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy, evaluate_policy
+from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy, evaluate
 from tqc_rl.train.loop import TrainingDivergedError, TrainResult, resume, train
 from tqc_rl.train.plotting import plot_runs, plot_study
 from tqc_rl.train.recipes import RECIPES, get_recipe
@@ -85,7 +85,7 @@ def recipe_configs(name: str, overrides: Sequence[str]) -> list[TrainConfig]:
     configs = [apply_overrides(config, overrides) for config in get_recipe(name).build()]
     for config in configs:
         validate_config(config)
-        make_env(config.env.id, seed=config.seed).close()
+        make_any_env(config.env.id, seed=config.seed).close()
     return configs
 
 
@@ -185,13 +185,14 @@ def eval_command(args: argparse.Namespace) -> int:
         raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
     agent = load_agent(args.run_dir)
     config, device = agent.config, torch.device(agent.config.device)
-    env = make_env(config.env.id, seed=config.seed + EVAL_SEED_OFFSET)
-    returns = evaluate_policy(env, agent.policy, args.episodes, device)
+    env = make_any_env(config.env.id, seed=config.seed + EVAL_SEED_OFFSET)
+    returns, success = evaluate(env, agent.policy, args.episodes, device)
     env.close()
+    success_text = "" if success is None else f", success rate {success.double().mean():.2f}"
     print(
         f"{config.env.id}, checkpoint at env step {agent.step}: return "
-        f"{returns.mean().item():.1f} +- {returns.std(unbiased=False).item():.1f} "
-        f"over {args.episodes} episodes"
+        f"{returns.mean().item():.1f} +- {returns.std(unbiased=False).item():.1f}"
+        f"{success_text} over {args.episodes} episodes"
     )
     if args.video:
         return _record_video(config, agent.policy, device, agent.run_dir)
@@ -218,7 +219,7 @@ def _record_video(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
-            env = make_env(
+            env = make_any_env(
                 config.env.id, seed=config.seed + EVAL_SEED_OFFSET, render_mode="rgb_array"
             )
             last, frames, fps, shape = _write_episode_video(env, cpu_policy(policy, device), path)

@@ -17,6 +17,7 @@ from tqc_rl.variants import parse_variant, td3_variant_name
 ALGORITHMS = ("tqc", "sac", "td3")
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb")
 NON_FINITE_POLICIES = ("stop", "reset")
+HER_STRATEGIES = ("future", "final", "episode")  # tqc_rl.goals.HindsightRelabeller's
 
 
 @dataclass
@@ -45,6 +46,10 @@ class NetworkConfig:
     critic_hidden_dtype: str = "float32"
     # SAC and TD3: M > 1 makes the critics quantile critics with the quantile Huber loss (Q);
     # M = 1 scalar critics with the squared error. TQC's critics are always quantile critics.
+    # true: the actor and critics read observations normalised by running statistics
+    # (tqc_rl.goals.RunningNormalizer, rl-baselines3-zoo's `normalize: True`), updated with
+    # each collected observation and saved in the checkpoint
+    normalize_observations: bool = False
 
 
 @dataclass
@@ -63,6 +68,20 @@ class LossConfig:
     alpha_init: float = 1.0  # TQC and SAC: the temperature's initial value
     target_entropy: float | None = None  # None: -dim(A)
     k: float | None = None  # algorithm=sac: k min + (1 - k) max over critics; None: 1 (the min)
+
+
+@dataclass
+class HerConfig:
+    """Hindsight experience replay on a goal env (:class:`tqc_rl.goals.HindsightRelabeller`).
+
+    With ``enabled``, each sampled transition is relabelled with probability
+    ``1 - 1 / (1 + n_sampled_goal)`` (80% for 4) with a goal the ``strategy`` draws from its
+    episode (``future``, ``final`` or ``episode``), and its reward recomputed.
+    """
+
+    enabled: bool = False
+    strategy: str = "future"
+    n_sampled_goal: int = 4
 
 
 @dataclass
@@ -141,6 +160,7 @@ class TrainConfig:
     networks: NetworkConfig = field(default_factory=NetworkConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     replay: ReplayConfig = field(default_factory=ReplayConfig)
+    her: HerConfig = field(default_factory=HerConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
@@ -210,6 +230,7 @@ def validate_config(config: TrainConfig) -> None:
         "networks.n_quantiles": (config.networks.n_quantiles, 1),
         "loss.top_quantiles_to_drop_per_net": (config.loss.top_quantiles_to_drop_per_net or 0, 0),
         "replay.batch_size": (config.replay.batch_size, 1),
+        "her.n_sampled_goal": (config.her.n_sampled_goal, 1),
         "replay.capacity": (config.replay.capacity, config.replay.batch_size),
         "eval.interval": (config.eval.interval, 1),
         "eval.episodes": (config.eval.episodes, 1),
@@ -253,6 +274,10 @@ def validate_config(config: TrainConfig) -> None:
         raise ValueError(
             f"logging.backend must be one of {', '.join(LOGGER_BACKENDS)}, "
             f"got {config.logging.backend!r}"
+        )
+    if config.her.strategy not in HER_STRATEGIES:
+        raise ValueError(
+            f"her.strategy must be one of {', '.join(HER_STRATEGIES)}, got {config.her.strategy!r}"
         )
     if config.env.non_finite not in NON_FINITE_POLICIES:
         raise ValueError(

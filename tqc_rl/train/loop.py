@@ -30,6 +30,8 @@ from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from tqdm import tqdm
 
+from tqc_rl.goals.env import make_any_env
+from tqc_rl.goals.her import HER_KEYS, HindsightRelabeller
 from tqc_rl.objectives.common import MaxEntropyLoss
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import (
@@ -43,8 +45,8 @@ from tqc_rl.train.config import (
     TrainConfig,
     validate_config,
 )
-from tqc_rl.train.env import TRANSITION_KEYS, EpisodeReplay, make_env
-from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, evaluate_policy
+from tqc_rl.train.env import TRANSITION_KEYS, EpisodeReplay
+from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, evaluate
 from tqc_rl.train.records import RunRecord
 from tqc_rl.train.replay_store import ReplayShards
 from tqc_rl.train.rundir import (
@@ -178,13 +180,20 @@ class Trainer:
         if config.num_threads:
             torch.set_num_threads(config.num_threads)
         seed_everything(config.seed)
-        self.env = make_env(config.env.id, seed=config.seed)
-        self.eval_env = make_env(config.env.id, seed=config.seed + EVAL_SEED_OFFSET)
+        self.env = make_any_env(config.env.id, seed=config.seed)
+        self.eval_env = make_any_env(config.env.id, seed=config.seed + EVAL_SEED_OFFSET)
         specs = EnvSpecs(
             observation_dim=self.env.observation_spec["observation"].shape[-1],
             action_spec=self.env.action_spec,
         )
         self.algorithm = build_algorithm(config, specs)
+        her = config.her
+        self.relabeller = (
+            HindsightRelabeller.for_env(self.env, her.strategy, her.n_sampled_goal)
+            if her.enabled
+            else None
+        )
+        self.transition_keys = TRANSITION_KEYS + (HER_KEYS if her.enabled else ())
         # The loop's draws (replay indices, the loss's noise, exploration) come from this
         # run's own generator; the global ones, seeded above, only initialise the networks
         # (and draw TD3's target noise inside its loss).
@@ -273,12 +282,21 @@ class Trainer:
     def sample_update_batch(self) -> TensorDictBase:
         """A replay batch ``[B]`` for the next update, with the loss's draws.
 
+        With ``her.enabled`` the batch is relabelled (:class:`~tqc_rl.goals.HindsightRelabeller`,
+        drawing from the run's generator), then, with ``networks.normalize_observations``,
+        its observations are normalised with the statistics of the moment.
+
         For a loss with ``tensor_keys.action_noise`` (TQC, SAC) the batch holds the
         standard normal draws of its reparameterised actions, ``[B, A]``, the target's
         (under ``"next"``) drawn first, so that the update itself draws nothing and the
         same numbers come out however it runs (eager, compiled, batched over seeds).
         """
-        batch = self.buffer.sample()
+        if self.relabeller is None:
+            batch = self.buffer.sample()
+        else:
+            batch = self.relabeller.sample(self.buffer, self.generator)
+        if self.algorithm.normalizer is not None:
+            self.algorithm.normalizer.normalize_batch(batch)
         loss = self.algorithm.updater.loss
         if isinstance(loss, MaxEntropyLoss):
             key = loss.tensor_keys.action_noise
@@ -317,9 +335,12 @@ class Trainer:
         return transition
 
     def store(self, transition: TensorDictBase) -> None:
-        """Add ``transition`` to the replay buffer, count the step, log ended episodes."""
+        """Add ``transition`` to the replay buffer (raw observations; the normaliser's
+        statistics take its next observation), count the step, log ended episodes."""
         transitions = transition.unsqueeze(0)
-        self.buffer.extend(transitions.select(*TRANSITION_KEYS))
+        self.buffer.extend(transitions.select(*self.transition_keys))
+        if self.algorithm.normalizer is not None:
+            self.algorithm.normalizer.update(transition["next", "observation"])
         self.step += 1
         self.record.log_episodes(transitions, self.step)
 
@@ -381,11 +402,12 @@ class Trainer:
 
     def _evaluate(self) -> None:
         self.raise_if_diverged()
-        returns = evaluate_policy(
+        returns, success = evaluate(
             self.eval_env, self.algorithm.policy, self.config.eval.episodes, self.device
         )
         mean, std = returns.mean().item(), returns.std(unbiased=False).item()
-        self.record.add_evaluation(self.step, mean, std)
+        success_rate = None if success is None else success.double().mean().item()
+        self.record.add_evaluation(self.step, mean, std, success_rate)
 
     def request_stop(self, signum: int) -> None:
         """Stop after the current iteration, with a checkpoint (SIGINT and SIGTERM do this)."""
@@ -421,7 +443,7 @@ class Trainer:
     def _parts(self) -> RunParts:
         updater = self.algorithm.updater
         return RunParts(updater, self.generator, self.replay_shards, self.buffer, self.env,
-                        self.eval_env, self.record)  # fmt: skip
+                        self.eval_env, self.record, self.algorithm.normalizer)  # fmt: skip
 
     def save_checkpoint(self) -> None:
         self.raise_if_diverged()

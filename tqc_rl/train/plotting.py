@@ -34,17 +34,22 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
 
 
 def read_evaluations(run_dir: Path) -> np.ndarray:
-    """The ``[E, 3]`` array of (env step, mean return, std return) of one run."""
+    """The ``[E, 3]`` array of (env step, mean return, std return) of one run; ``[E, 4]``
+    with the success rate of a goal env's run."""
     path = run_dir / EVALUATIONS_FILE
     if not path.is_file() or path.stat().st_size == 0:
         return np.empty((0, 3))
     return np.loadtxt(path, delimiter=",", ndmin=2)
 
 
+SUCCESS_COLUMN = 3  # of read_evaluations' array, on a goal env
+
+
 def plot_runs(paths: Sequence[str | Path], output: str | Path) -> dict[str, int]:
     """Plot mean +- std over the runs (seeds) of each recipe; return runs per recipe.
 
-    Curves are cut to the evaluations that every run of the recipe has reached.
+    The evaluation return, and beside it the success rate where the runs are on a goal
+    env. Curves are cut to the evaluations that every run of the recipe has reached.
     """
     import matplotlib
 
@@ -60,18 +65,26 @@ def plot_runs(paths: Sequence[str | Path], output: str | Path) -> dict[str, int]
             groups.setdefault(label, []).append(evaluations)
     if not groups:
         raise ValueError("none of the runs has an evaluation yet")
-    figure, axes = plt.subplots(figsize=(7, 4.5))
-    for label, runs in groups.items():
-        length = min(len(run) for run in runs)
-        steps = runs[0][:length, 0]
-        means = np.stack([run[:length, 1] for run in runs])
-        mean, std = means.mean(0), means.std(0)
-        axes.plot(steps, mean, label=f"{label}, {len(runs)} seed{'s' * (len(runs) > 1)}")
-        axes.fill_between(steps, mean - std, mean + std, alpha=0.25)
-    axes.set_xlabel("environment steps")
-    axes.set_ylabel("evaluation return (deterministic policy)")
-    axes.grid(alpha=0.3)
-    axes.legend()
+    success = any(run.shape[1] > SUCCESS_COLUMN for runs in groups.values() for run in runs)
+    panels = {1: "evaluation return (deterministic policy)"}
+    if success:
+        panels[SUCCESS_COLUMN] = "evaluation success rate"
+    figure, axes = plt.subplots(1, len(panels), figsize=(7 * len(panels), 4.5), squeeze=False)
+    for (column, ylabel), ax in zip(panels.items(), axes[0]):
+        for label, runs in groups.items():
+            runs = [run for run in runs if run.shape[1] > column]
+            if not runs:
+                continue
+            length = min(len(run) for run in runs)
+            steps = runs[0][:length, 0]
+            values = np.stack([run[:length, column] for run in runs])
+            mean, std = values.mean(0), values.std(0)
+            ax.plot(steps, mean, label=f"{label}, {len(runs)} seed{'s' * (len(runs) > 1)}")
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.25)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend()
     figure.tight_layout()
     figure.savefig(output, dpi=120)
     plt.close(figure)

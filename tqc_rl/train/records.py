@@ -62,6 +62,11 @@ def make_logger(config: TrainConfig, run_dir: Path, name: str) -> Logger:
     )
 
 
+def _evaluation_line(row: tuple[float, ...]) -> str:
+    """An ``evaluations.csv`` line: the step, then the other values as ``repr`` (exact)."""
+    return ",".join([str(row[0]), *map(repr, row[1:])]) + "\n"
+
+
 def _metric_name(key: str | tuple[str, ...]) -> str:
     return "/".join(key) if isinstance(key, tuple) else key
 
@@ -72,7 +77,8 @@ class RunRecord:
     The logger (:func:`make_logger`, in ``run_dir / metrics_dir``), the loss outputs summed
     on the device since the last log and the first env step with a non-finite one, the
     evaluations (appended to ``run_dir / evaluations_file`` as ``step,mean,std`` rows,
-    then passed to ``on_evaluation(step, mean, std)``), the throughput, the wall time and
+    ``step,mean,std,success_rate`` on a goal env, then passed to
+    ``on_evaluation(step, mean, std)``), the throughput, the wall time and
     the count of episodes reset on a non-finite transition. :meth:`state_dict` is the
     checkpoint's part of it; :meth:`load_state_dict` also cuts CSV logs back to their
     checkpointed size and rewrites the evaluations file, so nothing is recorded twice.
@@ -91,7 +97,8 @@ class RunRecord:
         self.metrics_dir = run_dir / metrics_dir
         self.evaluations_file = run_dir / evaluations_file
         self.on_evaluation = on_evaluation
-        self.evaluations: list[tuple[int, float, float]] = []
+        # (step, mean return, std return) or, on a goal env, (..., success rate)
+        self.evaluations: list[tuple[float, ...]] = []
         self.wall_time = 0.0
         self.non_finite_resets = 0
         self._metric_sums: TensorDictBase | None = None
@@ -174,20 +181,34 @@ class RunRecord:
         self.logger.log_scalar("time/updates_per_s", rates[1], step)
         return rates
 
-    def add_evaluation(self, step: int, mean: float, std: float) -> None:
-        """Record an evaluation: logger, evaluations file, then ``on_evaluation``."""
-        self.evaluations.append((step, mean, std))
+    def add_evaluation(
+        self, step: int, mean: float, std: float, success_rate: float | None = None
+    ) -> None:
+        """Record an evaluation (``success_rate`` on a goal env): logger, evaluations file,
+        then ``on_evaluation``."""
+        row = (step, mean, std) if success_rate is None else (step, mean, std, success_rate)
+        self.evaluations.append(row)
         self.logger.log_scalar("eval/return_mean", mean, step)
         self.logger.log_scalar("eval/return_std", std, step)
+        if success_rate is not None:
+            self.logger.log_scalar("eval/success_rate", success_rate, step)
         with open(self.evaluations_file, "a") as file:
-            file.write(f"{step},{mean!r},{std!r}\n")
+            file.write(_evaluation_line(row))
         if self.on_evaluation is not None:
             self.on_evaluation(step, mean, std)
 
     def final_score(self) -> float | None:
         """Mean return of the last ``eval.final_window`` evaluations (paper protocol)."""
-        window = self.evaluations[-self.config.eval.final_window :]
-        return math.fsum(mean for _, mean, _ in window) / len(window) if window else None
+        return self._final_mean(1)
+
+    def final_success_rate(self) -> float | None:
+        """Mean success rate of the last ``eval.final_window`` evaluations (a goal env's)."""
+        return self._final_mean(3)
+
+    def _final_mean(self, column: int) -> float | None:
+        window = [row[column] for row in self.evaluations[-self.config.eval.final_window :]
+                  if len(row) > column]  # fmt: skip
+        return math.fsum(window) / len(window) if window else None
 
     def summary(self, step: int) -> dict[str, Any]:
         """The run's ``summary.json`` at env step ``step``."""
@@ -198,6 +219,7 @@ class RunRecord:
             "seed": config.seed,
             "env_steps": step,
             "final_score": self.final_score(),
+            "final_success_rate": self.final_success_rate(),
             "final_score_evaluations": len(self.evaluations[-config.eval.final_window :]),
             "evaluations": len(self.evaluations),
             "last_evaluation": list(self.evaluations[-1]) if self.evaluations else None,
@@ -227,8 +249,7 @@ class RunRecord:
         sums = state["metric_sums"]
         self._metric_sums = None if sums is None else TensorDict(sums, []).to(self.config.device)
         self._metric_count = state["metric_count"]
-        self.evaluations = [(int(s), float(m), float(d)) for s, m, d in state["evaluations"]]
-        lines = "".join(f"{s},{m!r},{d!r}\n" for s, m, d in self.evaluations)
-        self.evaluations_file.write_text(lines)
+        self.evaluations = [(int(row[0]), *map(float, row[1:])) for row in state["evaluations"]]
+        self.evaluations_file.write_text("".join(map(_evaluation_line, self.evaluations)))
         self.wall_time = state["wall_time"]
         self.non_finite_resets = state["non_finite_resets"]

@@ -6,6 +6,7 @@ A run directory holds (docs/training.md, "Run directory", has the whole list)::
     checkpoints/checkpoint.pt the latest checkpoint (with its .sha256)
     replay/shard-*.pt         the replay storage the checkpoint lists (train/replay_store.py)
     evaluations.csv           one line per evaluation: step,return_mean,return_std
+                              (then success_rate, on a goal env)
     summary.json              the final score and timings, once the run completed
     metrics/                  the CSV or TensorBoard logger's files
     run.lock                  the lock of the process that writes it
@@ -37,11 +38,12 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.objectives import LossModule
 
+from tqc_rl.goals.env import make_any_env
 from tqc_rl.overrides import split_override, to_yaml
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import CheckpointError, load_checkpoint
 from tqc_rl.train.config import TrainConfig, apply_overrides, config_from_dict, validate_config
-from tqc_rl.train.env import TRANSITION_KEYS, make_env
+from tqc_rl.train.env import TRANSITION_KEYS
 
 CONFIG_FILE = "config.yaml"
 CHECKPOINT_FILE = Path("checkpoints") / "checkpoint.pt"
@@ -238,7 +240,7 @@ def disk_space_warning(config: TrainConfig) -> str | None:
     of the networks and optimizer states (:func:`network_bytes`). ``None`` when the free
     space is enough.
     """
-    env = make_env(config.env.id, seed=config.seed)
+    env = make_any_env(config.env.id, seed=config.seed)
     try:
         per_transition = transition_bytes(env)
         dims = env.observation_spec["observation"].shape[-1], env.action_spec.shape[-1]
@@ -294,11 +296,13 @@ def load_agent(run_dir: str | Path, *, device: str | None = None) -> TrainedAgen
     config, state = load_run(run_dir)
     if device is not None:
         config.device = device
-    env = make_env(config.env.id, seed=config.seed)
+    env = make_any_env(config.env.id, seed=config.seed)
     specs = EnvSpecs(env.observation_spec["observation"].shape[-1], env.action_spec)
     env.close()
     algorithm = build_algorithm(config, specs)
     algorithm.updater.load_state_dict(state["algorithm"])
+    if algorithm.normalizer is not None:
+        algorithm.normalizer.load_state_dict(state["normalizer"])
     summary_path = run_dir / SUMMARY_FILE
     final_return = None
     if summary_path.is_file():
