@@ -4,9 +4,10 @@ and its exploration policy, and scalar critics shaped for TorchRL's own losses."
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
+import torch.nn.functional as F
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import Tensor, nn
 from torchrl.data import Bounded, TensorSpec
@@ -25,11 +26,52 @@ HIDDEN_DTYPES = (None, torch.bfloat16)
 SMALL_CRITIC_CELLS = (256, 256)
 BIG_CRITIC_CELLS = (512, 512, 512)
 ACTOR_CELLS = (256, 256)
+BLOCKS = ("mlp", "simba")  # the hidden layers of the networks; see QuantileCriticEnsemble
+SIMBA_EXPANSION = 4  # SimBa's inverted bottleneck: a block's MLP is 4x its width wide
+RESET_LAYERS = ("all", "last")  # what reset_parameters reinitialises
 
 
 def _check_positive(name: str, value: int) -> None:
     if not isinstance(value, int) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+
+
+def check_network_options(
+    num_cells: Sequence[int],
+    *,
+    block: str = "mlp",
+    layer_norm: bool = False,
+    dropout: float = 0.0,
+    hidden_dtype: torch.dtype | None = None,
+    names: Mapping[str, str] | None = None,
+) -> None:
+    """Raise ``ValueError`` for options of :class:`QuantileCriticEnsemble` that do not fit.
+
+    ``names`` maps an argument to the name the message gives it (a config key, e.g.
+    ``{"dropout": "networks.critic_dropout"}``).
+    """
+
+    def key(argument: str) -> str:
+        return (names or {}).get(argument, argument)
+
+    if block not in BLOCKS:
+        raise ValueError(f"{key('block')} must be one of {', '.join(BLOCKS)}, got {block!r}")
+    if not 0.0 <= dropout < 1.0:
+        raise ValueError(f"{key('dropout')} must be in [0, 1), got {dropout}")
+    if block != "simba":
+        return
+    if not num_cells or len(set(num_cells)) != 1:
+        raise ValueError(
+            f"{key('num_cells')} must repeat one width, one entry per residual block, for "
+            f"{key('block')}=simba, got {tuple(num_cells)}"
+        )
+    for argument, value in (("layer_norm", layer_norm), ("dropout", dropout),
+                            ("hidden_dtype", hidden_dtype)):  # fmt: skip
+        if value:
+            raise ValueError(
+                f"{key(argument)}={value} applies to {key('block')}=mlp only (SimBa's blocks "
+                "normalise their inputs themselves)"
+            )
 
 
 class EnsembleLinear(nn.Module):
@@ -63,10 +105,12 @@ class EnsembleLinear(nn.Module):
         self.bias = nn.Parameter(torch.empty(n_members, 1, out_features, **factory))
         self.reset_parameters()
 
-    def reset_parameters(self) -> None:
+    def reset_parameters(self, generator: torch.Generator | None = None) -> None:
+        """Draw every entry ``U(-1/sqrt(in), 1/sqrt(in))`` from ``generator`` (``None``: the
+        global one), the weight first."""
         bound = 1.0 / math.sqrt(self.in_features)
-        nn.init.uniform_(self.weight, -bound, bound)
-        nn.init.uniform_(self.bias, -bound, bound)
+        nn.init.uniform_(self.weight, -bound, bound, generator=generator)
+        nn.init.uniform_(self.bias, -bound, bound, generator=generator)
 
     def forward(self, x: Tensor, compute_dtype: torch.dtype | None = None) -> Tensor:
         weight, bias = self.weight, self.bias
@@ -85,6 +129,44 @@ class EnsembleLinear(nn.Module):
 
     def extra_repr(self) -> str:
         return f"n_members={self.n_members}, in={self.in_features}, out={self.out_features}"
+
+
+class EnsembleLayerNorm(nn.Module):
+    """``N`` independent LayerNorms, one per member, over each member's features.
+
+    Each member has its own affine ``weight`` and ``bias`` ``[N, width]`` (ones and zeros,
+    as ``nn.LayerNorm``); ``eps`` is ``nn.LayerNorm``'s. Computes in the parameters' dtype.
+
+    Shape:
+        ``[N, B, width] -> [N, B, width]``.
+    """
+
+    def __init__(
+        self,
+        n_members: int,
+        width: int,
+        *,
+        eps: float = 1e-5,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
+    ) -> None:
+        super().__init__()
+        self.n_members, self.width, self.eps = n_members, width, eps
+        factory = {"device": device, "dtype": dtype}
+        self.weight = nn.Parameter(torch.empty(n_members, width, **factory))
+        self.bias = nn.Parameter(torch.empty(n_members, width, **factory))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        nn.init.ones_(self.weight)
+        nn.init.zeros_(self.bias)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = F.layer_norm(x.to(self.weight.dtype), (self.width,), eps=self.eps)
+        return torch.addcmul(self.bias.unsqueeze(-2), x, self.weight.unsqueeze(-2))
+
+    def extra_repr(self) -> str:
+        return f"n_members={self.n_members}, width={self.width}, eps={self.eps}"
 
 
 class _ReLUFromOutput(torch.autograd.Function):
@@ -153,6 +235,23 @@ class QuantileCriticEnsemble(nn.Module):
     runs as a single matmul; later layers run as one ``baddbmm``. Every member is
     initialised independently as ``nn.Linear`` would initialise it.
 
+    The hidden layers (``block``; docs/sample_efficient.md gives the sources):
+
+    * ``"mlp"``: ``linear -> [dropout] -> [LayerNorm] -> activation`` per entry of
+      ``num_cells``. Dropout then LayerNorm is DroQ's order (Hiraoka et al. 2022, "Dropout
+      Q-Functions for Doubly Efficient Reinforcement Learning"; sbx's ``ContinuousCritic``:
+      ``Dense, Dropout, LayerNorm, activation``); every critic draws its own dropout mask and
+      has its own LayerNorm (:class:`EnsembleLayerNorm`).
+    * ``"simba"``: SimBa (Lee et al. 2024, "SimBa: Simplicity Bias for Scaling Up Parameters
+      in Deep Reinforcement Learning"; sbx's ``SimbaContinuousCritic``): a linear embedding
+      to the width ``w`` of ``num_cells`` (one entry per residual block, all equal), blocks
+      ``h + W2 act(W1 LayerNorm(h))`` with ``W1`` ``w -> 4w`` and ``W2`` ``4w -> w``, then a
+      LayerNorm before the output layer. Initialised as ``nn.Linear`` (SimBa draws
+      orthogonal weights, sbx He-normal ones in the blocks).
+
+    ``layers`` holds the linear layers in the order they are drawn (the output layer last),
+    ``norms`` the LayerNorms.
+
     Args:
         in_features: width of the concatenated inputs (observation + action).
 
@@ -165,7 +264,11 @@ class QuantileCriticEnsemble(nn.Module):
         hidden_dtype: opt-in lower precision for the hidden layers' matmuls, ``None``
             (the parameters' dtype) or ``torch.bfloat16``. Parameters, gradients, the last
             layer and the output stay in the parameters' dtype; see docs/training.md for
-            its speed and its effect on learning.
+            its speed and its effect on learning. ``block="mlp"`` only.
+        layer_norm: a LayerNorm after each hidden linear layer (``block="mlp"``).
+        dropout: the dropout probability in ``[0, 1)`` after each hidden linear layer
+            (``block="mlp"``; active in training mode).
+        block: ``"mlp"`` or ``"simba"`` (:data:`BLOCKS`).
 
     Shape:
         ``forward(*inputs)``: inputs ``[*batch, d_i]`` are concatenated on the last
@@ -181,6 +284,9 @@ class QuantileCriticEnsemble(nn.Module):
         num_cells: Sequence[int] = (512, 512, 512),
         activation: type[nn.Module] = nn.ReLU,
         hidden_dtype: torch.dtype | None = None,
+        layer_norm: bool = False,
+        dropout: float = 0.0,
+        block: str = "mlp",
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -192,15 +298,28 @@ class QuantileCriticEnsemble(nn.Module):
         _check_positive("n_quantiles", n_quantiles)
         for width in num_cells:
             _check_positive("num_cells entries", width)
+        check_network_options(num_cells, block=block, layer_norm=layer_norm, dropout=dropout,
+                              hidden_dtype=hidden_dtype)  # fmt: skip
         self.in_features = in_features
         self.n_critics = n_critics
         self.n_quantiles = n_quantiles
         self.num_cells = tuple(num_cells)
-        widths = (in_features, *self.num_cells, n_quantiles)
+        self.block = block
+        if block == "simba":
+            width, wide = self.num_cells[0], SIMBA_EXPANSION * self.num_cells[0]
+            blocks = [(width, wide), (wide, width)] * len(self.num_cells)
+            shapes = [(in_features, width), *blocks, (width, n_quantiles)]
+            norm_widths = [width] * (len(self.num_cells) + 1)  # one per block, one at the end
+        else:
+            widths = (in_features, *self.num_cells, n_quantiles)
+            shapes = list(zip(widths[:-1], widths[1:]))
+            norm_widths = list(self.num_cells) if layer_norm else []
+        factory = {"device": device, "dtype": dtype}
         self.layers = nn.ModuleList(
-            EnsembleLinear(n_critics, w_in, w_out, device=device, dtype=dtype)
-            for w_in, w_out in zip(widths[:-1], widths[1:])
+            EnsembleLinear(n_critics, w_in, w_out, **factory) for w_in, w_out in shapes
         )
+        self.norms = nn.ModuleList(EnsembleLayerNorm(n_critics, w, **factory) for w in norm_widths)
+        self.dropout = nn.Dropout(dropout) if dropout else None
         self.activation = _fast_activation(activation)()
         self.hidden_dtype = hidden_dtype
 
@@ -213,12 +332,29 @@ class QuantileCriticEnsemble(nn.Module):
             )
         batch_shape = x.shape[:-1]
         h = x.reshape(-1, self.in_features)
-        for index, layer in enumerate(self.layers):
-            if index:
-                h = self.activation(h)
-            is_last = index == len(self.layers) - 1
-            h = layer(h, None if is_last else self.hidden_dtype)  # [N, B, out]
+        h = self._simba(h) if self.block == "simba" else self._mlp(h)
+        h = self.layers[-1](h)  # [N, B, M]
         return h.transpose(0, 1).reshape(*batch_shape, self.n_critics, self.n_quantiles)
+
+    def _mlp(self, h: Tensor) -> Tensor:
+        """``block="mlp"``'s hidden layers: ``[B, in]`` (or ``[N, B, in]``) -> ``[N, B, w]``."""
+        for index, layer in enumerate(self.layers[:-1]):
+            h = layer(h, self.hidden_dtype)
+            if self.dropout is not None:
+                h = self.dropout(h)
+            if self.norms:
+                h = self.norms[index](h)
+            h = self.activation(h)
+        return h
+
+    def _simba(self, h: Tensor) -> Tensor:
+        """``block="simba"``'s embedding, residual blocks and final LayerNorm:
+        ``[B, in]`` -> ``[N, B, w]``."""
+        h = self.layers[0](h)
+        for index, norm in enumerate(self.norms[:-1]):
+            up, down = self.layers[2 * index + 1], self.layers[2 * index + 2]
+            h = h + down(self.activation(up(norm(h))))
+        return self.norms[-1](h)
 
     def load_member(self, index: int, linears: Sequence[nn.Linear]) -> None:
         """Copy critic ``index``'s weights from its stack of ``nn.Linear`` layers."""
@@ -231,6 +367,7 @@ class QuantileCriticEnsemble(nn.Module):
         return (
             f"in_features={self.in_features}, n_critics={self.n_critics}, "
             f"n_quantiles={self.n_quantiles}, num_cells={self.num_cells}"
+            + ("" if self.block == "mlp" else f", block={self.block}")
             + ("" if self.hidden_dtype is None else f", hidden_dtype={self.hidden_dtype}")
         )
 
@@ -246,6 +383,9 @@ def make_critic(
     in_keys: Sequence[str] = ("observation", "action"),
     out_key: str = "state_action_value",
     hidden_dtype: torch.dtype | None = None,
+    layer_norm: bool = False,
+    dropout: float = 0.0,
+    block: str = "mlp",
     device: torch.device | str | None = None,
 ) -> TensorDictModule:
     """A :class:`QuantileCriticEnsemble` as a ``TensorDictModule``.
@@ -254,7 +394,9 @@ def make_critic(
     spec (e.g. ``env.action_spec``; any one-dimensional continuous spec, its size is used).
     Reads ``in_keys`` (concatenated, ``observation_dim + A`` features in total) and writes
     ``out_key`` with shape ``[*batch, n_critics, n_quantiles]``.
-    ``hidden_dtype=torch.bfloat16`` is the opt-in bf16 path of the hidden layers.
+    ``hidden_dtype=torch.bfloat16`` is the opt-in bf16 path of the hidden layers;
+    ``layer_norm``, ``dropout`` and ``block`` are :class:`QuantileCriticEnsemble`'s (the
+    defaults: today's critics).
     """
     _check_positive("observation_dim", observation_dim)
     ensemble = QuantileCriticEnsemble(
@@ -264,6 +406,9 @@ def make_critic(
         num_cells=num_cells,
         activation=activation,
         hidden_dtype=hidden_dtype,
+        layer_norm=layer_norm,
+        dropout=dropout,
+        block=block,
         device=device,
     )
     return TensorDictModule(ensemble, in_keys=list(in_keys), out_keys=[out_key])
@@ -307,12 +452,42 @@ def _check_action_spec(action_spec: TensorSpec) -> Bounded:
     return action_spec
 
 
+def policy_network(
+    in_features: int,
+    out_features: int,
+    *,
+    num_cells: Sequence[int],
+    activation: type[nn.Module] = nn.ReLU,
+    layer_norm: bool = False,
+    block: str = "mlp",
+    device: torch.device | str | None = None,
+) -> nn.Module:
+    """An actor's network ``[*batch, in] -> [*batch, out]``.
+
+    With the defaults TorchRL's ``MLP`` (the official code's actor, drawn as it draws it);
+    with ``layer_norm`` or another ``block``, a :class:`SingleNetwork` with those options of
+    :class:`QuantileCriticEnsemble` (actors get no dropout: DroQ drops out in the critics).
+    """
+    if not layer_norm and block == "mlp":
+        return MLP(
+            in_features=in_features,
+            out_features=out_features,
+            num_cells=list(num_cells),
+            activation_class=_fast_activation(activation),
+            device=device,
+        )
+    return SingleNetwork(in_features, out_features, num_cells=num_cells, activation=activation,
+                         layer_norm=layer_norm, block=block, device=device)  # fmt: skip
+
+
 def make_actor(
     observation_dim: int,
     action_spec: TensorSpec,
     *,
     num_cells: Sequence[int] = (256, 256),
     activation: type[nn.Module] = nn.ReLU,
+    layer_norm: bool = False,
+    block: str = "mlp",
     in_keys: Sequence[str] = ("observation",),
     device: torch.device | str | None = None,
 ) -> ProbabilisticActor:
@@ -323,7 +498,8 @@ def make_actor(
     bounds, ``u ~ Normal(loc, scale)``. The log-prob (``action_log_prob``) scores the
     pre-tanh draw itself, so it stays exact when tanh saturates. The deterministic action
     (``ExplorationType.DETERMINISTIC``) is ``tanh(loc)``, rescaled. ``activation=nn.ReLU``
-    runs as :class:`ReLUFromOutput`, as in the critics.
+    runs as :class:`ReLUFromOutput`, as in the critics. ``layer_norm`` and ``block`` are
+    the critics' options (:func:`policy_network`).
     """
     _check_positive("observation_dim", observation_dim)
     spec = _check_action_spec(action_spec)
@@ -331,11 +507,13 @@ def make_actor(
         spec = spec.to(device)
     action_dim = spec.shape[-1]
     net = nn.Sequential(
-        MLP(
-            in_features=observation_dim,
-            out_features=2 * action_dim,
-            num_cells=list(num_cells),
-            activation_class=_fast_activation(activation),
+        policy_network(
+            observation_dim,
+            2 * action_dim,
+            num_cells=num_cells,
+            activation=activation,
+            layer_norm=layer_norm,
+            block=block,
             device=device,
         ),
         ClampedNormalParams(),
@@ -358,6 +536,8 @@ def make_deterministic_actor(
     *,
     num_cells: Sequence[int] = ACTOR_CELLS,
     activation: type[nn.Module] = nn.ReLU,
+    layer_norm: bool = False,
+    block: str = "mlp",
     in_keys: Sequence[str] = ("observation",),
     device: torch.device | str | None = None,
 ) -> SafeSequential:
@@ -365,19 +545,16 @@ def make_deterministic_actor(
 
     Writes ``action = low + (high - low) (tanh(x) + 1) / 2`` (inside the spec's bounds);
     its ``spec`` holds ``action_spec`` under ``"action"``. For collection, wrap it with
-    :func:`make_exploration_policy`. ``activation=nn.ReLU`` runs as :class:`ReLUFromOutput`.
+    :func:`make_exploration_policy`. ``activation=nn.ReLU`` runs as :class:`ReLUFromOutput`;
+    ``layer_norm`` and ``block`` are :func:`policy_network`'s.
     """
     _check_positive("observation_dim", observation_dim)
     spec = _check_action_spec(action_spec)
     if device is not None:
         spec = spec.to(device)
-    net = MLP(
-        in_features=observation_dim,
-        out_features=spec.shape[-1],
-        num_cells=list(num_cells),
-        activation_class=_fast_activation(activation),
-        device=device,
-    )
+    net = policy_network(observation_dim, spec.shape[-1], num_cells=num_cells,
+                         activation=activation, layer_norm=layer_norm, block=block,
+                         device=device)  # fmt: skip
     return SafeSequential(
         TensorDictModule(net, in_keys=list(in_keys), out_keys=["action_preactivation"]),
         TanhModule(["action_preactivation"], ["action"], spec=spec),
@@ -409,7 +586,43 @@ def make_exploration_policy(
     return TensorDictSequential(actor, noise)
 
 
-class ScalarCritic(nn.Module):
+class SingleNetwork(nn.Module):
+    """One network with the options of :class:`QuantileCriticEnsemble`: a one-member
+    ensemble, ``out_features`` wide.
+
+    ``forward(*inputs)``: inputs ``[*batch, d_i]`` (concatenated) -> ``[*batch, out]``.
+    """
+
+    def __init__(
+        self,
+        in_features: int,
+        out_features: int,
+        *,
+        num_cells: Sequence[int],
+        activation: type[nn.Module] = nn.ReLU,
+        layer_norm: bool = False,
+        dropout: float = 0.0,
+        block: str = "mlp",
+        device: torch.device | str | None = None,
+    ) -> None:
+        super().__init__()
+        self.ensemble = QuantileCriticEnsemble(
+            in_features,
+            n_critics=1,
+            n_quantiles=out_features,
+            num_cells=num_cells,
+            activation=activation,
+            layer_norm=layer_norm,
+            dropout=dropout,
+            block=block,
+            device=device,
+        )
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        return self.ensemble(*inputs).squeeze(-2)
+
+
+class ScalarCritic(SingleNetwork):
     """One critic of a :class:`QuantileCriticEnsemble` (``N = M = 1``) with TorchRL's shape.
 
     ``forward(*inputs)``: inputs ``[*batch, d_i]`` (concatenated) -> ``[*batch, 1]``, the
@@ -424,18 +637,8 @@ class ScalarCritic(nn.Module):
         activation: type[nn.Module] = nn.ReLU,
         device: torch.device | str | None = None,
     ) -> None:
-        super().__init__()
-        self.ensemble = QuantileCriticEnsemble(
-            in_features,
-            n_critics=1,
-            n_quantiles=1,
-            num_cells=num_cells,
-            activation=activation,
-            device=device,
-        )
-
-    def forward(self, *inputs: Tensor) -> Tensor:
-        return self.ensemble(*inputs).squeeze(-2)
+        super().__init__(in_features, 1, num_cells=num_cells, activation=activation,
+                         device=device)  # fmt: skip
 
 
 def make_torchrl_critics(
@@ -473,3 +676,45 @@ def make_torchrl_critics(
         )
         for _ in range(n_critics)
     ]
+
+
+def _reset_layer(layer: nn.Module, generator: torch.Generator | None) -> None:
+    """Reinitialise one layer as its constructor does, drawing from ``generator``."""
+    if isinstance(layer, EnsembleLinear):
+        layer.reset_parameters(generator)
+    elif isinstance(layer, EnsembleLayerNorm):
+        layer.reset_parameters()
+    else:  # nn.Linear.reset_parameters, whose draws take no generator
+        nn.init.kaiming_uniform_(layer.weight, a=math.sqrt(5), generator=generator)
+        if layer.bias is not None:
+            bound = 1.0 / math.sqrt(layer.in_features)
+            nn.init.uniform_(layer.bias, -bound, bound, generator=generator)
+
+
+@torch.no_grad()
+def reset_parameters(
+    network: nn.Module, layers: str = "all", generator: torch.Generator | None = None
+) -> list[nn.Parameter]:
+    """Reinitialise ``network``'s layers in place; return the parameters it reset.
+
+    ``layers="all"``: every layer, drawn in the order a fresh build draws them, so a
+    ``generator`` seeded ``s`` gives the weights of the same network built after
+    ``torch.manual_seed(s)``; ``"last"``: only the output layer (the last linear layer).
+    ``generator=None`` draws from torch's global generator. Raises ``ValueError`` for a
+    network with trainable parameters outside ``nn.Linear``, :class:`EnsembleLinear` and
+    :class:`EnsembleLayerNorm` layers (a reset would miss them).
+    """
+    if layers not in RESET_LAYERS:
+        raise ValueError(f"layers must be one of {', '.join(RESET_LAYERS)}, got {layers!r}")
+    known = [m for m in network.modules()
+             if isinstance(m, (nn.Linear, EnsembleLinear, EnsembleLayerNorm))]  # fmt: skip
+    covered = {id(p) for layer in known for p in layer.parameters()}
+    missed = [name for name, p in network.named_parameters()
+              if p.requires_grad and id(p) not in covered]  # fmt: skip
+    if missed:
+        raise ValueError(f"reset_parameters cannot reinitialise {', '.join(missed)}")
+    if layers == "last":
+        known = [layer for layer in known if not isinstance(layer, EnsembleLayerNorm)][-1:]
+    for layer in known:
+        _reset_layer(layer, generator)
+    return [p for layer in known for p in layer.parameters()]

@@ -11,6 +11,7 @@ from tensordict.nn import CudaGraphModule
 from torch import Tensor, nn
 from torchrl.objectives import LossModule, SoftUpdate
 
+from tqc_rl.modules import reset_parameters
 from tqc_rl.objectives.td3 import QuantileTD3Loss
 
 
@@ -64,7 +65,9 @@ class Updater:
     isolated (the actor term gives the critics no gradient, the critic term gives the actor
     none, the alpha term touches only ``log_alpha``), so this equals stepping them one by
     one as the official code does. Adam (``fused`` on CPU and CUDA) with one learning rate
-    per group: actor, critics, alpha.
+    per group: actor, critics, alpha; with ``weight_decay`` AdamW's decoupled decay of the
+    actor and the critics (not of the temperature). :meth:`reset_networks` reinitialises
+    the networks (periodic resets).
 
     The update (loss, backward, Adam step, target update) is one function, ``_update``,
     run eagerly, through ``torch.compile`` (``compile``) and, on CUDA, captured once as a
@@ -79,6 +82,9 @@ class Updater:
     Keyword Args:
         actor_lr, critic_lr, alpha_lr: Adam learning rates (Table 5: 3e-4).
         tau: soft target update rate (Table 5: 0.005).
+        weight_decay: decoupled weight decay ``>= 0`` of the actor and critic parameters
+            (AdamW, Loshchilov and Hutter 2019; BRO uses it). ``0`` (default): Adam, as
+            before, step for step.
         compile: run the whole update through ``torch.compile`` (mode ``"default"``; the
             first update pays the compilation; docs/training.md has the measured
             speed-up). The numbers match the eager path up to floating-point
@@ -97,6 +103,7 @@ class Updater:
         critic_lr: float = 3e-4,
         alpha_lr: float = 3e-4,
         tau: float = 0.005,
+        weight_decay: float = 0.0,
         compile: bool = False,
         cudagraphs: bool | None = None,
     ) -> None:
@@ -106,14 +113,18 @@ class Updater:
                 raise ValueError(f"{name} must be > 0, got {value}")
         if not 0.0 < tau <= 1.0:
             raise ValueError(f"tau must be in (0, 1], got {tau}")
+        if not weight_decay >= 0:
+            raise ValueError(f"weight_decay must be >= 0, got {weight_decay}")
         self.loss = loss
         groups = [
             {"params": _trainable(loss.actor_network_params), "lr": actor_lr},
             {"params": _trainable(loss.qvalue_network_params), "lr": critic_lr},
         ]
         log_alpha = getattr(loss, "log_alpha", None)
+        self.initial_log_alpha = None  # what reset_networks(temperature=True) restores
         if isinstance(log_alpha, torch.nn.Parameter):
-            groups.append({"params": [log_alpha], "lr": alpha_lr})
+            groups.append({"params": [log_alpha], "lr": alpha_lr, "weight_decay": 0.0})
+            self.initial_log_alpha = log_alpha.detach().clone()
         self.device = groups[0]["params"][0].device
         if cudagraphs is None:
             cudagraphs = compile and self.device.type == "cuda"
@@ -122,7 +133,10 @@ class Updater:
                              f"{self.device}")  # fmt: skip
         self.cudagraphs = cudagraphs
         fused = self.device.type in ("cpu", "cuda")
-        self.optimizer = torch.optim.Adam(groups, fused=fused, capturable=cudagraphs)
+        decay = (
+            {"weight_decay": weight_decay, "decoupled_weight_decay": True} if weight_decay else {}
+        )
+        self.optimizer = torch.optim.Adam(groups, fused=fused, capturable=cudagraphs, **decay)
         self.target_updater = SoftUpdate(loss, tau=tau) if loss.delay_qvalue else None
         self._compiled = torch.compile(self._update) if compile else self._update
         self._run = graph_replay(self._compiled, cudagraphs)
@@ -144,6 +158,47 @@ class Updater:
         step the environment on the CPU meanwhile.
         """
         return self._run(batch)
+
+    @torch.no_grad()
+    def reset_networks(
+        self,
+        generator: torch.Generator | None = None,
+        *,
+        layers: str = "all",
+        temperature: bool = False,
+    ) -> None:
+        """Reinitialise the actor and the critics in place (Nikishin et al. 2022, "The
+        Primacy Bias in Deep Reinforcement Learning"; BRO's periodic resets).
+
+        ``layers``: ``"all"`` or ``"last"`` (the output layers only), see
+        :func:`~tqc_rl.modules.reset_parameters`. The draws come from ``generator`` (on the
+        parameters' device; ``None``: torch's global generator), the actor's first: with
+        ``"all"`` and a generator seeded ``s``, the weights are those of the actor and
+        critics built after ``torch.manual_seed(s)``. The target networks' copies of the
+        reset parameters take the fresh values; ``temperature`` also sets ``log_alpha``
+        back to its initial value. The Adam state of every reset parameter is zeroed in
+        place, which is what a fresh Adam state is: a compiled update and a captured CUDA
+        graph stay valid, and the other parameters keep their moments.
+        """
+        loss = self.loss
+        fresh: list[Tensor] = []
+        for name in ("actor_network", "qvalue_network"):
+            reset = reset_parameters(getattr(loss, name), layers, generator)
+            target = getattr(loss, f"target_{name}_params", None)
+            if target is not None:
+                ids = {id(p) for p in reset}
+                for key, value in getattr(loss, f"{name}_params").items(True, True):
+                    if id(value) in ids:
+                        target.get(key).copy_(value)
+            fresh += reset
+        if temperature:
+            if self.initial_log_alpha is None:
+                raise ValueError("temperature=True needs a loss with a learned log_alpha")
+            loss.log_alpha.copy_(self.initial_log_alpha)
+            fresh.append(loss.log_alpha)
+        for param in fresh:
+            for value in self.optimizer.state.get(param, {}).values():
+                value.zero_()
 
     def state_dict(self) -> dict:
         return {"loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict()}
@@ -172,6 +227,7 @@ class TD3Updater(Updater):
         policy_delay: critic steps per actor/target step, ``>= 1`` (TD3: 2).
         actor_lr, critic_lr: Adam learning rates.
         tau: soft target update rate.
+        weight_decay: :class:`~tqc_rl.update.Updater`'s decoupled weight decay.
         compile: run ``qvalue_loss`` and ``actor_loss`` (and their backward) through
             ``torch.compile``, as :class:`~tqc_rl.update.Updater` does with the whole loss.
     """
@@ -184,11 +240,14 @@ class TD3Updater(Updater):
         actor_lr: float = 3e-4,
         critic_lr: float = 3e-4,
         tau: float = 0.005,
+        weight_decay: float = 0.0,
         compile: bool = False,
     ) -> None:
         if not isinstance(policy_delay, int) or policy_delay < 1:
             raise ValueError(f"policy_delay must be an integer >= 1, got {policy_delay!r}")
-        super().__init__(loss, actor_lr=actor_lr, critic_lr=critic_lr, tau=tau)
+        super().__init__(
+            loss, actor_lr=actor_lr, critic_lr=critic_lr, tau=tau, weight_decay=weight_decay
+        )
         self.policy_delay = policy_delay
         self.critic_steps = 0
         self._qvalue_loss = torch.compile(loss.qvalue_loss) if compile else loss.qvalue_loss

@@ -82,7 +82,8 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
 
     Every size and constant comes from the config (``validate_config`` checks that they fit
     together); the others are Adam and SoftUpdate with ``optim.*`` (``optim.tf32`` sets the
-    process's CUDA matmul precision).
+    process's CUDA matmul precision). The ``optim.reset_*`` keys are the loop's: it calls
+    ``updater.reset_networks``.
     """
     if config.algorithm not in ALGORITHMS:
         raise ValueError(
@@ -93,7 +94,12 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
     configure_tf32(device, optim.tf32)
     make = make_deterministic_actor if config.algorithm == "td3" else make_actor
     actor = make(
-        specs.observation_dim, specs.action_spec, num_cells=nets.actor_cells, device=device
+        specs.observation_dim,
+        specs.action_spec,
+        num_cells=nets.actor_cells,
+        layer_norm=nets.actor_layer_norm,
+        block=nets.actor_block,
+        device=device,
     )
     critic = make_critic(
         specs.observation_dim,
@@ -102,6 +108,9 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
         n_quantiles=nets.n_quantiles,
         num_cells=nets.critic_cells,
         hidden_dtype=CRITIC_HIDDEN_DTYPES[nets.critic_hidden_dtype],
+        layer_norm=nets.critic_layer_norm,
+        dropout=nets.critic_dropout,
+        block=nets.critic_block,
         device=device,
     )
     drop, quantile = loss_config.top_quantiles_to_drop_per_net, nets.n_quantiles > 1
@@ -132,7 +141,7 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
         )
     loss.make_value_estimator(gamma=loss_config.gamma)
     rates = {"actor_lr": optim.actor_lr, "critic_lr": optim.critic_lr, "tau": optim.tau,
-             "compile": optim.compile}  # fmt: skip
+             "weight_decay": optim.weight_decay, "compile": optim.compile}  # fmt: skip
     if config.algorithm == "td3":
         updater = TD3Updater(loss, policy_delay=TD3_POLICY_DELAY, **rates)
     else:

@@ -11,7 +11,7 @@ from typing import Any
 import torch
 
 from tqc_rl import overrides
-from tqc_rl.modules import BIG_CRITIC_CELLS
+from tqc_rl.modules import BIG_CRITIC_CELLS, RESET_LAYERS, check_network_options
 from tqc_rl.variants import parse_variant, td3_variant_name
 
 ALGORITHMS = ("tqc", "sac", "td3")
@@ -45,6 +45,15 @@ class NetworkConfig:
     critic_hidden_dtype: str = "float32"
     # SAC and TD3: M > 1 makes the critics quantile critics with the quantile Huber loss (Q);
     # M = 1 scalar critics with the squared error. TQC's critics are always quantile critics.
+    # Sample-efficiency options (docs/sample_efficient.md; the defaults are the paper's
+    # networks). block: "mlp" or "simba" (SimBa's residual blocks, one per *_cells entry,
+    # all of one width); layer_norm: a LayerNorm after each hidden linear layer of an mlp;
+    # critic_dropout: DroQ's dropout, before the LayerNorm, in [0, 1).
+    actor_block: str = "mlp"
+    actor_layer_norm: bool = False
+    critic_block: str = "mlp"
+    critic_layer_norm: bool = False
+    critic_dropout: float = 0.0
 
 
 @dataclass
@@ -87,6 +96,14 @@ class OptimConfig:
     # TF32 fp32 matmuls when device is cuda (tqc_rl.update.configure_tf32; no effect on
     # CPU); its effect on the atoms is in docs/performance.md.
     tf32: bool = True
+    # AdamW's decoupled weight decay of the actor and critics (0: Adam); BRO uses it.
+    weight_decay: float = 0.0
+    # Reinitialise the networks every reset_interval env steps (0: never): "all" their
+    # layers or the "last" (output) ones, and the temperature too with reset_temperature
+    # (tqc_rl.update.Updater.reset_networks; docs/sample_efficient.md).
+    reset_interval: int = 0
+    reset_layers: str = "all"
+    reset_temperature: bool = False
 
 
 @dataclass
@@ -216,6 +233,7 @@ def validate_config(config: TrainConfig) -> None:
         "eval.final_window": (config.eval.final_window, 1),
         "logging.interval": (config.logging.interval, 1),
         "checkpoint.interval": (config.checkpoint.interval, 1),
+        "optim.reset_interval": (config.optim.reset_interval, 0),
     }
     for key, (value, minimum) in at_least.items():
         if value < minimum:
@@ -229,6 +247,7 @@ def validate_config(config: TrainConfig) -> None:
             f"networks.critic_hidden_dtype must be one of {', '.join(CRITIC_HIDDEN_DTYPES)}, "
             f"got {config.networks.critic_hidden_dtype!r}"
         )
+    _validate_network_options(config)
     drop, atoms = config.loss.top_quantiles_to_drop_per_net, config.networks.n_quantiles
     if drop is not None and drop >= atoms:
         raise ValueError(
@@ -268,7 +287,33 @@ def validate_config(config: TrainConfig) -> None:
         raise ValueError(f"device is {config.device!r} but CUDA is not available")
     if config.loss.k is not None and not 0.0 <= config.loss.k <= 1.0:
         raise ValueError(f"loss.k must be in [0, 1], got {config.loss.k}")
+    if not config.optim.weight_decay >= 0:
+        raise ValueError(f"optim.weight_decay must be >= 0, got {config.optim.weight_decay}")
+    if config.optim.reset_layers not in RESET_LAYERS:
+        raise ValueError(
+            f"optim.reset_layers must be one of {', '.join(RESET_LAYERS)}, "
+            f"got {config.optim.reset_layers!r}"
+        )
     _validate_algorithm(config)
+
+
+def _validate_network_options(config: TrainConfig) -> None:
+    """The actor's and critics' options (:func:`tqc_rl.modules.check_network_options`),
+    named by their keys."""
+    nets = config.networks
+    options = {
+        "actor": {"block": nets.actor_block, "layer_norm": nets.actor_layer_norm},
+        "critic": {
+            "block": nets.critic_block,
+            "layer_norm": nets.critic_layer_norm,
+            "dropout": nets.critic_dropout,
+            "hidden_dtype": CRITIC_HIDDEN_DTYPES[nets.critic_hidden_dtype],
+        },
+    }
+    for role, kwargs in options.items():
+        names = {argument: f"networks.{role}_{argument}" for argument in kwargs}
+        names["num_cells"] = f"networks.{role}_cells"
+        check_network_options(getattr(nets, f"{role}_cells"), **kwargs, names=names)
 
 
 def _validate_algorithm(config: TrainConfig) -> None:
@@ -307,6 +352,9 @@ def _validate_algorithm(config: TrainConfig) -> None:
                          f"algorithm={algorithm}, got {nets.n_critics}")  # fmt: skip
     if nets.critic_hidden_dtype != "float32" and algorithm != "tqc":
         raise ValueError("networks.critic_hidden_dtype applies only to algorithm=tqc")
+    if config.optim.reset_temperature and algorithm == "td3":
+        raise ValueError("optim.reset_temperature applies to a learned temperature; "
+                         "algorithm=td3 has none")  # fmt: skip
 
 
 def apply_variant(config: TrainConfig, name: str) -> TrainConfig:
