@@ -89,7 +89,8 @@ def test_her_changes_the_batches(tmp_path: Path) -> None:
     )
     a = load_checkpoint(with_her.run_dir / CHECKPOINT_FILE)["algorithm"]["loss"]
     b = load_checkpoint(without.run_dir / CHECKPOINT_FILE)["algorithm"]["loss"]
-    assert any(not torch.equal(a[key], b[key]) for key in a if key.startswith("qvalue_network_params"))
+    critic_keys = [key for key in a if key.startswith("qvalue_network_params")]
+    assert any(not torch.equal(a[key], b[key]) for key in critic_keys)
 
 
 @pytest.mark.parametrize(
