@@ -3,17 +3,36 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import (
+    ProbabilisticTensorDictModule,
+    ProbabilisticTensorDictSequential,
+    TensorDictModuleBase,
+)
 from torch import Tensor
-from torchrl.envs import EnvBase
+from torchrl.envs import (
+    CatTensors,
+    Compose,
+    DoubleToFloat,
+    EnvBase,
+    GymWrapper,
+    RewardSum,
+    StepCounter,
+    TransformedEnv,
+)
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import TanhNormal
+
+from tqc_rl.train.env import UnitActionScaling, scale_unit_action
 
 SUCCESS_KEY = "is_success"  # a goal env's success flag (tqc_rl.goals.SuccessReader)
 EVAL_SEED_OFFSET = 1_000_003  # the eval env's seed is ``seed + EVAL_SEED_OFFSET``
+
+Entries = dict[Any, Tensor]  # one step's entries, as the env's tensordict would hold them
+Action = Callable[[TensorDictBase], Tensor]  # policy input -> deterministic action
 
 
 class Evaluation(NamedTuple):
@@ -33,28 +52,32 @@ def evaluate(
 
     Episodes run one after the other on ``env``, each until its own ``done`` (termination
     or the environment's time limit), so no episode is cut short by another one ending.
-    The loop is ``env.rollout``'s without its bookkeeping (it keeps only the rewards and
-    the last step's ``is_success``), and a probabilistic actor's action is its
-    distribution's deterministic sample, the one it writes under
-    ``ExplorationType.DETERMINISTIC``, without the log-probability.
+    A probabilistic actor's action is its distribution's deterministic sample, the one it
+    writes under ``ExplorationType.DETERMINISTIC``, without the log-probability.
+
+    On an env whose every transform :func:`gym_loop` recognises (those of
+    :func:`~tqc_rl.train.env.make_env` and :func:`~tqc_rl.goals.env.make_goal_env`) the
+    episodes step the Gymnasium env itself, the transforms applied to plain tensors
+    (:class:`GymLoop`); on any other env they run TorchRL's ``env.reset``/``env.step``,
+    which is ``env.rollout``'s loop without its bookkeeping. Both give the same returns,
+    success flags and Gymnasium RNG state afterwards, bit for bit (tests/test_evaluate.py).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    act = _deterministic_action(policy)
+    loop, in_keys = gym_loop(env), list(policy.in_keys)
+    if loop is None or not set(in_keys) <= loop.observation_keys:
+        act = _deterministic_action(policy)
+        episode = lambda: _torchrl_episode(env, act, in_keys, device)  # noqa: E731
+    else:
+        act = _deterministic_action(policy, reuse_distribution=True)
+        episode = lambda: loop.episode(act, in_keys, device)  # noqa: E731
     returns, success = [], []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
-            tensordict, rewards = env.reset(), []
-            while True:
-                observation = tensordict.select(*policy.in_keys).to(device)
-                tensordict.set("action", act(observation).cpu())
-                tensordict = env.step(tensordict).get("next")
-                rewards.append(tensordict["reward"])
-                if tensordict["done"].any():
-                    break
-            returns.append(torch.cat(rewards).sum())
-            if SUCCESS_KEY in tensordict.keys():
-                success.append(tensordict[SUCCESS_KEY].reshape(-1)[0])
+            episode_return, episode_success = episode()
+            returns.append(episode_return)
+            if episode_success is not None:
+                success.append(episode_success)
     return Evaluation(torch.stack(returns), torch.stack(success) if success else None)
 
 
@@ -66,11 +89,194 @@ def evaluate_policy(
     return evaluate(env, policy, episodes, device).returns
 
 
-def _deterministic_action(policy: TensorDictModuleBase) -> Callable[[TensorDictBase], Tensor]:
-    """``observation -> action`` of ``policy`` under ``ExplorationType.DETERMINISTIC``."""
-    if isinstance(policy, ProbabilisticTensorDictSequential):
+def _deterministic_action(policy: TensorDictModuleBase, reuse_distribution: bool = False) -> Action:
+    """``observation -> action`` of ``policy`` under ``ExplorationType.DETERMINISTIC``.
+
+    ``reuse_distribution``: a ``TanhNormal`` actor builds its distribution once and then
+    gives it each call's parameters (``TanhNormal.update``, what its constructor runs), so
+    the same deterministic sample without building a distribution per step.
+    """
+    if not isinstance(policy, ProbabilisticTensorDictSequential):
+        return lambda observation: policy(observation)["action"]
+    head = policy.module[-1]
+    if not (
+        reuse_distribution
+        and not policy.return_composite
+        and isinstance(head, ProbabilisticTensorDictModule)
+        and head.distribution_class is TanhNormal
+    ):
         return lambda observation: policy.get_dist(observation).deterministic_sample
-    return lambda observation: policy(observation)["action"]
+    dist_keys = [key[-1] if isinstance(key, tuple) else key for key in head.dist_keys]
+    distribution: list[TanhNormal] = []  # built at the first call
+
+    def act(observation: TensorDictBase) -> Tensor:
+        if not distribution:
+            distribution.append(policy.get_dist(observation))
+        else:
+            params = policy.get_dist_params(observation)
+            distribution[0].update(**dict(zip(dist_keys, (params[k] for k in head.in_keys))))
+        return distribution[0].deterministic_sample
+
+    return act
+
+
+def _torchrl_episode(
+    env: EnvBase, act: Action, in_keys: list, device: torch.device
+) -> tuple[Tensor, Tensor | None]:
+    """One episode through TorchRL's ``env.reset``/``env.step``: its return ``[]`` and
+    its last step's ``is_success`` ``[]`` (``None`` where the env writes none)."""
+    tensordict, rewards = env.reset(), []
+    while True:
+        observation = tensordict.select(*in_keys).to(device)
+        tensordict.set("action", act(observation).cpu())
+        tensordict = env.step(tensordict).get("next")
+        rewards.append(tensordict["reward"])
+        if tensordict["done"].any():
+            break
+    success = tensordict[SUCCESS_KEY].reshape(-1)[0] if SUCCESS_KEY in tensordict.keys() else None
+    return torch.cat(rewards).sum(), success
+
+
+class GymLoop:
+    """Episodes of a TorchRL Gym env stepped through its Gymnasium env, without tensordicts.
+
+    Each step reads the Gymnasium outputs with the TorchRL env's own ``read_obs``,
+    ``read_reward`` and ``read_action`` (so its dtypes and shapes), applies the env's
+    transforms to plain tensors and builds the policy's input as a tensordict of its
+    ``in_keys`` alone; the env's info readers (of the success flag only) read the last
+    step's info. Built by :func:`gym_loop`, which checks the env is one it can step so.
+
+    Args:
+        base: the TorchRL env holding the Gymnasium env (``base._env``).
+        forward: maps of a step's entries (observation and reward), in the transforms'
+            order.
+        inverse: maps of the policy's action ``[A]`` to the env's, in the order applied.
+        readers: the base env's info readers.
+        observation_keys: the entries a step holds after ``forward``.
+    """
+
+    def __init__(
+        self,
+        base: GymWrapper,
+        forward: list[Callable[[Entries], Entries]],
+        inverse: list[Callable[[Tensor], Tensor]],
+        readers: list,
+        observation_keys: set,
+    ) -> None:
+        self.base, self.forward, self.inverse = base, forward, inverse
+        self.readers, self.observation_keys = readers, observation_keys
+
+    def _entries(self, observation: Any, reward: Any = None) -> Entries:
+        entries = self.base.read_obs(observation)
+        if reward is not None:
+            entries[self.base.reward_key] = self.base.read_reward(reward)
+        for transform in self.forward:
+            entries = transform(entries)
+        return entries
+
+    def episode(
+        self, act: Action, in_keys: list, device: torch.device
+    ) -> tuple[Tensor, Tensor | None]:
+        """One episode: its return ``[]`` and, with info readers, its last step's
+        ``is_success`` ``[]`` (else ``None``)."""
+        base, gym_env = self.base, self.base._env
+        observation, info = base._reset_output_transform(gym_env.reset())
+        entries, rewards = self._entries(observation), []
+        while True:
+            inputs = TensorDict({key: entries[key].to(device) for key in in_keys}, batch_size=())
+            action = act(inputs).cpu()
+            for transform in self.inverse:
+                action = transform(action)
+            step = gym_env.step(base.read_action(action))
+            observation, reward, _, _, done, info = base._output_transform(step)
+            entries = self._entries(observation, reward)
+            rewards.append(entries[base.reward_key])
+            if done:
+                break
+        return torch.cat(rewards).sum(), self._success(info)
+
+    def _success(self, info: dict) -> Tensor | None:
+        if not self.readers:
+            return None
+        read = TensorDict(batch_size=())
+        for reader in self.readers:
+            out = reader(info, read)
+            read = read if out is None else out
+        return read[SUCCESS_KEY].reshape(-1)[0]
+
+
+def gym_loop(env: EnvBase) -> GymLoop | None:
+    """A :class:`GymLoop` of ``env``, or ``None`` when ``env`` is not a single CPU
+    ``GymWrapper`` (``GymEnv``), possibly transformed by ``DoubleToFloat``,
+    ``StepCounter`` (no step limit), ``RewardSum``, ``UnitActionScaling`` and
+    ``CatTensors``, whose info readers write ``is_success`` alone."""
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    if not (
+        isinstance(base, GymWrapper)
+        and not base._is_batched
+        and base.batch_size == torch.Size([])
+        and getattr(base, "wrapper_frame_skip", 1) == 1
+        and base._convert_actions_to_numpy
+        and base.device in (None, torch.device("cpu"))
+        and list(base.action_keys) == ["action"]
+    ):
+        return None
+    readers = list(base.info_dict_reader)
+    info_keys = set()
+    for reader in readers:
+        spec = getattr(reader, "info_spec", None)
+        if spec is None or set(spec.keys(True, True)) != {SUCCESS_KEY}:
+            return None
+        info_keys.add(SUCCESS_KEY)
+    keys = set(base.observation_spec.keys(True, True)) - info_keys
+    forward, inverse = [], []
+    transform = env.transform if isinstance(env, TransformedEnv) else Compose()
+    for t in transform if isinstance(transform, Compose) else [transform]:
+        kind = type(t)
+        if kind is DoubleToFloat and t.in_keys is not None and t.in_keys_inv is not None:
+            forward.append(_cast(list(zip(t.in_keys, t.out_keys)), t.dtype_out))
+            if t.in_keys_inv:
+                if list(t.in_keys_inv) != ["action"] or list(t.out_keys_inv) != ["action"]:
+                    return None
+                inverse.append(lambda action, dtype=t.dtype_in: action.to(dtype))
+            keys |= set(t.out_keys)
+        elif kind is CatTensors and t._initialized and not t.unsqueeze_if_oor:
+            deleted = list(t.keys_to_exclude) if t._del_keys else []
+            forward.append(_cat(list(t.in_keys), t.out_keys[0], t.dim, deleted))
+            keys -= set(deleted)
+            keys.add(t.out_keys[0])
+        elif kind is UnitActionScaling and [*t.in_keys_inv, *t.out_keys_inv] == ["action"] * 2:
+            inverse.append(lambda action, t=t: scale_unit_action(action, t.env_low, t.env_high))
+        elif (kind is StepCounter and t.max_steps is None) or kind is RewardSum:
+            continue  # entries the policy does not read (checked by observation_keys)
+        else:
+            return None
+    return GymLoop(base, forward, inverse[::-1], readers, keys)
+
+
+def _cast(keys: list, dtype: torch.dtype) -> Callable[[Entries], Entries]:
+    """``DoubleToFloat``'s map: each ``(in, out)`` entry present, cast to ``dtype``."""
+
+    def cast(entries: Entries) -> Entries:
+        for key_in, key_out in keys:
+            if key_in in entries:
+                entries[key_out] = entries[key_in].to(dtype)
+        return entries
+
+    return cast
+
+
+def _cat(keys: list, out_key: Any, dim: int, deleted: list) -> Callable[[Entries], Entries]:
+    """``CatTensors``' map: ``out_key`` = the ``keys`` entries concatenated on ``dim``,
+    the ``deleted`` ones removed."""
+
+    def cat(entries: Entries) -> Entries:
+        entries[out_key] = torch.cat([entries[key] for key in keys], dim=dim)
+        for key in deleted:
+            entries.pop(key)
+        return entries
+
+    return cat
 
 
 class _CpuPolicy(TensorDictModuleBase):
