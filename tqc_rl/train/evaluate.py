@@ -10,7 +10,9 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import (
     ProbabilisticTensorDictModule,
     ProbabilisticTensorDictSequential,
+    TensorDictModule,
     TensorDictModuleBase,
+    TensorDictSequential,
 )
 from torch import Tensor
 from torchrl.envs import (
@@ -69,8 +71,8 @@ def evaluate(
         act = _deterministic_action(policy)
         episode = lambda: _torchrl_episode(env, act, in_keys, device)  # noqa: E731
     else:
-        act = _deterministic_action(policy, reuse_distribution=True)
-        episode = lambda: loop.episode(act, in_keys, device)  # noqa: E731
+        act_on_entries = _entries_action(policy)
+        episode = lambda: loop.episode(act_on_entries, in_keys, device)  # noqa: E731
     returns, success = [], []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(episodes):
@@ -89,35 +91,82 @@ def evaluate_policy(
     return evaluate(env, policy, episodes, device).returns
 
 
-def _deterministic_action(policy: TensorDictModuleBase, reuse_distribution: bool = False) -> Action:
-    """``observation -> action`` of ``policy`` under ``ExplorationType.DETERMINISTIC``.
-
-    ``reuse_distribution``: a ``TanhNormal`` actor builds its distribution once and then
-    gives it each call's parameters (``TanhNormal.update``, what its constructor runs), so
-    the same deterministic sample without building a distribution per step.
-    """
-    if not isinstance(policy, ProbabilisticTensorDictSequential):
-        return lambda observation: policy(observation)["action"]
-    head = policy.module[-1]
-    if not (
-        reuse_distribution
-        and not policy.return_composite
-        and isinstance(head, ProbabilisticTensorDictModule)
-        and head.distribution_class is TanhNormal
-    ):
+def _deterministic_action(policy: TensorDictModuleBase) -> Action:
+    """``observation -> action`` of ``policy`` under ``ExplorationType.DETERMINISTIC``."""
+    if isinstance(policy, ProbabilisticTensorDictSequential):
         return lambda observation: policy.get_dist(observation).deterministic_sample
-    dist_keys = [key[-1] if isinstance(key, tuple) else key for key in head.dist_keys]
-    distribution: list[TanhNormal] = []  # built at the first call
+    return lambda observation: policy(observation)["action"]
 
-    def act(observation: TensorDictBase) -> Tensor:
-        if not distribution:
-            distribution.append(policy.get_dist(observation))
+
+def _entries_action(policy: TensorDictModuleBase) -> Callable[[Entries], Tensor]:
+    """``entries -> action``: :func:`_deterministic_action`'s action from ``policy``'s
+    input entries, with as few tensordicts as the policy allows.
+
+    For a sequence of modules (``TensorDictSequential``, or a ``ProbabilisticActor``
+    without a composite distribution), a plain ``TensorDictModule`` runs its
+    ``nn.Module`` on the tensors, any other module a tensordict of its ``in_keys``, and a
+    final ``TanhNormal`` head is built once and then given each call's parameters
+    (``TanhNormal.update``, what its constructor runs): the same computations as the
+    policy's. Any other policy acts on a tensordict of the entries.
+    """
+    head = None
+    if isinstance(policy, ProbabilisticTensorDictSequential):
+        *body, head = policy.module
+        if policy.return_composite or not (
+            isinstance(head, ProbabilisticTensorDictModule)
+            and head.distribution_class is TanhNormal
+        ):
+            body = None
+    elif isinstance(policy, TensorDictSequential):
+        body = list(policy.module)
+    else:
+        body = None
+    if body is None or any(isinstance(m, _PROBABILISTIC) for m in body):
+        act = _deterministic_action(policy)
+        return lambda entries: act(TensorDict(entries, batch_size=()))
+    steps = [_entries_step(module) for module in body]
+    if head is None:
+
+        def act(entries: Entries) -> Tensor:
+            for step in steps:
+                step(entries)
+            return entries["action"]
+
+        return act
+    distribution: list[TanhNormal] = []  # built at the first call
+    dist_keys = [key[-1] if isinstance(key, tuple) else key for key in head.dist_keys]
+
+    def act_from_distribution(entries: Entries) -> Tensor:
+        for step in steps:
+            step(entries)
+        if distribution:
+            distribution[0].update(**{k: entries[key] for k, key in zip(dist_keys, head.in_keys)})
         else:
-            params = policy.get_dist_params(observation)
-            distribution[0].update(**dict(zip(dist_keys, (params[k] for k in head.in_keys))))
+            distribution.append(head.get_dist(TensorDict(entries, batch_size=())))
         return distribution[0].deterministic_sample
 
-    return act
+    return act_from_distribution
+
+
+_PROBABILISTIC = (ProbabilisticTensorDictModule, ProbabilisticTensorDictSequential)
+
+
+def _entries_step(module: TensorDictModuleBase) -> Callable[[Entries], None]:
+    """``module`` applied to a dict of entries (its outputs written into it)."""
+    if type(module) is TensorDictModule:
+        call, in_keys, out_keys = module.module, module.in_keys, module.out_keys
+
+        def step(entries: Entries) -> None:
+            out = call(*(entries[key] for key in in_keys))
+            entries.update(zip(out_keys, out if isinstance(out, tuple) else (out,)))
+
+        return step
+
+    def step_on_tensordict(entries: Entries) -> None:
+        out = module(TensorDict({key: entries[key] for key in module.in_keys}, batch_size=()))
+        entries.update((key, out.get(key)) for key in module.out_keys)
+
+    return step_on_tensordict
 
 
 def _torchrl_episode(
@@ -175,7 +224,7 @@ class GymLoop:
         return entries
 
     def episode(
-        self, act: Action, in_keys: list, device: torch.device
+        self, act: Callable[[Entries], Tensor], in_keys: list, device: torch.device
     ) -> tuple[Tensor, Tensor | None]:
         """One episode: its return ``[]`` and, with info readers, its last step's
         ``is_success`` ``[]`` (else ``None``)."""
@@ -183,8 +232,7 @@ class GymLoop:
         observation, info = base._reset_output_transform(gym_env.reset())
         entries, rewards = self._entries(observation), []
         while True:
-            inputs = TensorDict({key: entries[key].to(device) for key in in_keys}, batch_size=())
-            action = act(inputs).cpu()
+            action = act({key: entries[key].to(device) for key in in_keys}).cpu()
             for transform in self.inverse:
                 action = transform(action)
             step = gym_env.step(base.read_action(action))
