@@ -6,7 +6,7 @@ import json
 import pytest
 from torch.profiler import profile
 
-from bench import loop_speed
+from bench import eval_speed, loop_speed
 from bench.update_speed import (
     PAPER,
     make_all_matmuls,
@@ -50,3 +50,11 @@ def test_loop_speed_bench_times_both_phases(capsys) -> None:
     assert all(len(chunks) == 2 and all(t > 0 for t in chunks) for chunks in timings.values())
     with pytest.raises(SystemExit):  # more steps than the random phase holds
         loop_speed.main(["--chunk", "600", "--rounds", "3"])
+
+
+def test_eval_speed_bench_times_every_contender(capsys) -> None:
+    assert eval_speed.main(["--task", "Pendulum-v1", "--rounds", "1", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result["us_per_step"]) == {"tqc_rl", "sb3", "torchrl loop"}
+    assert all(len(v) == 1 and v[0] > 0 for v in result["us_per_step"].values())
+    assert result["tqc_rl_over_sb3"] > 0
