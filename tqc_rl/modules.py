@@ -220,6 +220,8 @@ class ReLUFromOutput(nn.Module):
     it for ``activation=nn.ReLU``."""
 
     def forward(self, x: Tensor) -> Tensor:
+        if not torch.is_grad_enabled():  # acting and evaluation: no autograd.Function call
+            return x.clamp_min(0)
         return _ReLUFromOutput.apply(x)
 
 
