@@ -374,3 +374,68 @@ def test_build_algorithm_passes_the_options_and_keeps_todays_networks_by_default
     validate_config(td3)
     actor = build_algorithm(td3, specs).policy
     assert len(actor[0].module.ensemble.norms) == 2
+
+
+# ---------------------------------------------------------------- the loop: UTD, resets
+def loop_config(tmp_path, *extra: str) -> TrainConfig:
+    """The quick recipe, tiny."""
+    from tqc_rl.train.recipes import get_recipe
+
+    overrides = ["networks.actor_cells=16,16", "networks.critic_cells=16,16",
+                 "replay.batch_size=16", "logging.progress_bar=false", "eval.interval=1000",
+                 "checkpoint.interval=1000", f"logging.root={tmp_path}", *extra]  # fmt: skip
+    return apply_overrides(get_recipe("quick").build()[0], overrides)
+
+
+def loop_trainer(tmp_path, *extra: str):
+    from tqc_rl.train import Trainer
+
+    return Trainer(loop_config(tmp_path, *extra))
+
+
+def test_utd_2_is_two_single_updates_each_on_its_own_batch(tmp_path) -> None:
+    two = loop_trainer(tmp_path / "a", "optim.utd=2")
+    single = loop_trainer(tmp_path / "b")
+    try:
+        while not two.updating:  # the same random phase
+            two.iterate()
+            single.iterate()
+        two.iterate()
+        # the same iteration by hand: two batches, the action, two updates, the env step
+        batches = [single.sample_update_batch(), single.sample_update_batch()]
+        state = single.act(single.state)
+        for batch in batches:
+            single.algorithm.updater.step(batch)
+        single.store(single.step_env(state))
+        assert two.updates == 2 and single.step == two.step
+        a, b = two.algorithm.updater.state_dict(), single.algorithm.updater.state_dict()
+        for key, value in a["loss"].items():
+            assert torch.equal(value, b["loss"][key]), key
+        assert torch.equal(two.generator.get_state(), single.generator.get_state())
+    finally:
+        two.close()
+        single.close()
+
+
+def test_loop_resets_the_networks_at_the_interval_and_resumes_exactly(tmp_path) -> None:
+    from test_train_resume import compare_with_straight
+
+    from tqc_rl.train import resume, train
+
+    extra = ["optim.utd=2", "optim.reset_interval=150", "total_steps=300",
+             "checkpoint.interval=100", "eval.interval=100", "eval.episodes=1"]  # fmt: skip
+    trainer = loop_trainer(tmp_path / "c", *extra)
+    try:
+        while trainer.step < 149:
+            trainer.iterate()
+        before = tensors(trainer.algorithm.updater)
+        trainer.iterate()  # step 150: updates, then the reset
+        after = tensors(trainer.algorithm.updater)
+        changed = [key for key in after if not torch.equal(after[key], before[key])]
+        assert any("actor" in key for key in changed) and any("qvalue" in key for key in changed)
+    finally:
+        trainer.close()
+    straight = train(loop_config(tmp_path, *extra), run_dir=tmp_path / "s")
+    train(loop_config(tmp_path, *extra, "total_steps=170"), run_dir=tmp_path / "h")
+    resume(tmp_path / "h", ["total_steps=300"])
+    compare_with_straight(straight.run_dir, tmp_path / "h", 300)

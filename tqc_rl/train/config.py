@@ -115,6 +115,9 @@ class OptimConfig:
     # TF32 fp32 matmuls when device is cuda (tqc_rl.update.configure_tf32; no effect on
     # CPU); its effect on the atoms is in docs/performance.md.
     tf32: bool = True
+    # Gradient updates per env step (the update-to-data ratio), each on its own batch:
+    # sb3's gradient_steps with train_freq=1.
+    utd: int = 1
     # AdamW's decoupled weight decay of the actor and critics (0: Adam); BRO uses it.
     weight_decay: float = 0.0
     # Reinitialise the networks every reset_interval env steps (0: never): "all" their
@@ -247,6 +250,7 @@ def validate_config(config: TrainConfig) -> None:
         "networks.n_quantiles": (config.networks.n_quantiles, 1),
         "loss.top_quantiles_to_drop_per_net": (config.loss.top_quantiles_to_drop_per_net or 0, 0),
         "replay.batch_size": (config.replay.batch_size, 1),
+        "optim.utd": (config.optim.utd, 1),
         "her.n_sampled_goal": (config.her.n_sampled_goal, 1),
         "replay.capacity": (config.replay.capacity, config.replay.batch_size),
         "eval.interval": (config.eval.interval, 1),

@@ -1,8 +1,9 @@
-"""The training loop: one env step and one gradient update per iteration.
+"""The training loop: one env step and ``optim.utd`` gradient updates per iteration.
 
-:meth:`Trainer.iterate` is one iteration, top to bottom: sample the update's batch (from
-the transitions stored so far), act, start the update, step the env, store the
-transition, then log, evaluate and checkpoint at their intervals. The update is started
+:meth:`Trainer.iterate` is one iteration, top to bottom: sample the updates' batches (from
+the transitions stored so far), act, start the updates, step the env, store the
+transition, reset the networks when due, then log, evaluate and checkpoint at their
+intervals. The update is started
 before the env step, so on CUDA, where it runs asynchronously, the CPU env step overlaps
 it: an iteration costs about ``max(env step, update)``.
 
@@ -228,21 +229,34 @@ class Trainer:
     @property
     def updates(self) -> int:
         """Gradient updates applied so far."""
-        return max(0, self.step - self.config.learning_starts)
+        return max(0, self.step - self.config.learning_starts) * self.config.optim.utd
 
     # ------------------------------------------------------------------ the loop
     def iterate(self) -> None:
-        """One iteration: one env step, one gradient update (once ``learning_starts``
-        transitions are stored), then the logs, evaluations and checkpoints that are due."""
-        batch = self.sample_update_batch() if self.updating else None
+        """One iteration: one env step, ``optim.utd`` gradient updates (once
+        ``learning_starts`` transitions are stored), each on its own batch, a reset of the
+        networks every ``optim.reset_interval`` env steps, then the logs, evaluations and
+        checkpoints that are due."""
+        utd = self.config.optim.utd if self.updating else 0
+        batches = [self.sample_update_batch() for _ in range(utd)]
         state = self.act(self.state)
-        # Started before the env step: on CUDA the update runs while the CPU steps the env.
-        outputs = None if batch is None else self.algorithm.updater.step(batch)
+        # Started before the env step: on CUDA the updates run while the CPU steps the env.
+        outputs = [self.algorithm.updater.step(batch) for batch in batches]
         transition = self.step_env(state)
         self.store(transition)
-        if outputs is not None:
-            self.record.add_metrics(self.step, outputs)
+        for output in outputs:
+            self.record.add_metrics(self.step, output)
+        self.reset_networks_if_due()
         self.after_step()
+
+    def reset_networks_if_due(self) -> None:
+        """Every ``optim.reset_interval`` env steps, reinitialise the networks
+        (:meth:`~tqc_rl.update.Updater.reset_networks`, drawing from the run's generator)."""
+        optim = self.config.optim
+        if optim.reset_interval and self.step % optim.reset_interval == 0:
+            self.algorithm.updater.reset_networks(
+                self.generator, layers=optim.reset_layers, temperature=optim.reset_temperature
+            )
 
     def run(self, until: int | None = None) -> TrainResult:
         """Train until env step ``until`` (default: ``total_steps``) or a signal.

@@ -56,6 +56,16 @@ def check_vectorizable(configs: Sequence[TrainConfig]) -> None:
             f"algorithm={first.algorithm!r} cannot train seeds vectorized; "
             f"allowed: {', '.join(VECTORIZABLE_ALGORITHMS)}"
         )
+    unsupported = {
+        "networks.critic_dropout": first.networks.critic_dropout > 0,  # random ops in vmap
+        "optim.reset_interval": first.optim.reset_interval > 0,
+        "optim.utd": first.optim.utd > 1,
+        "her.enabled": first.her.enabled,
+        "networks.normalize_observations": first.networks.normalize_observations,
+    }
+    for key, used in unsupported.items():
+        if used:
+            raise ValueError(f"{key} is not supported with vectorized seeds (--vectorize)")
     reference = {**config_to_dict(first), "seed": None}
     for config in configs:
         validate_config(config)
