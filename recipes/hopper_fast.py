@@ -1,0 +1,17 @@
+"""Sample-efficient TQC on Hopper-v5: DroQ's critics, UTD 10, 100k steps (recipes/_fast.py)."""
+
+from tqc_rl.recipes._fast import fast_config, fast_description
+from tqc_rl.recipes._paper import run_recipe
+
+from tqc_rl.train.config import TrainConfig
+
+REPRODUCES = fast_description("Hopper-v5", 5)
+
+
+def build() -> list[TrainConfig]:
+    return [fast_config("hopper_fast", "Hopper-v5", 5)]
+
+
+# python recipes/hopper_fast.py [key=value ...] is tqc-rl train hopper_fast [...]
+if __name__ == "__main__":
+    run_recipe(__file__)
