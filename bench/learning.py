@@ -87,7 +87,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -381,18 +381,32 @@ def make_sb3(task: str, seed: int, settings: Settings, env: Any) -> Any:
     return model
 
 
-def evaluate_sb3(model: Any, env: Any, episodes: int, seed: int | None) -> tuple[float, float]:
-    """Mean and std (population) of ``episodes`` whole deterministic episodes."""
-    returns = []
+def sb3_episodes(
+    model: Any,
+    env: Any,
+    episodes: int,
+    seed: int | None,
+    prepare: Callable[[Any], Any] | None = None,
+) -> list[tuple[float, dict[str, Any]]]:
+    """``episodes`` whole deterministic episodes of ``model`` on the gymnasium ``env``, the
+    first reset with ``seed``: each one's return and last step's info. ``prepare`` maps an
+    observation to the policy's input (default: as it is)."""
+    results = []
     for episode in range(episodes):
         obs, _ = env.reset(seed=seed if episode == 0 else None)
         total, done = 0.0, False
         while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, _ = env.step(action)
+            action, _ = model.predict(obs if prepare is None else prepare(obs), deterministic=True)
+            obs, reward, terminated, truncated, info = env.step(action)
             total += float(reward)
             done = terminated or truncated
-        returns.append(total)
+        results.append((total, info))
+    return results
+
+
+def evaluate_sb3(model: Any, env: Any, episodes: int, seed: int | None) -> tuple[float, float]:
+    """Mean and std (population) of ``episodes`` whole deterministic episodes."""
+    returns = [total for total, _ in sb3_episodes(model, env, episodes, seed)]
     return float(np.mean(returns)), float(np.std(returns))
 
 
@@ -514,28 +528,41 @@ def run_sb3(run_dir: Path, task: str, seed: int, settings: Settings,
     return 0
 
 
-def run_one(lib: str, task: str, seed: int, settings: Settings, out: Path,
-            crash_after: int | None = None) -> int:  # fmt: skip
-    """Train (or resume, or finish) one run in this process; return an exit code."""
+def prepare_run(out: Path, lib: str, task: str, seed: int, settings: Any,
+                steps: int) -> tuple[Path, int | None]:  # fmt: skip
+    """The run's directory, with ``settings`` recorded in it, and ``None``; or, for a run
+    finished (``steps``) or started with other settings, the exit code to return."""
     run_dir = run_dir_of(out, lib, task, seed)
-    if is_finished(run_dir, settings.steps):
+    if is_finished(run_dir, steps):
         print(f"skip {lib} {task} seed{seed}: finished", flush=True)
-        return 0
+        return run_dir, 0
     mismatch = settings_mismatch(run_dir, settings)
     if mismatch:
         print(mismatch, flush=True)
-        return 2
+        return run_dir, 2
     run_dir.mkdir(parents=True, exist_ok=True)
     _write_atomic(run_dir / SETTINGS_FILE, json.dumps(settings.fixed(), indent=2) + "\n")
+    return run_dir, None
+
+
+def run_one(lib: str, task: str, seed: int, settings: Settings, out: Path,
+            crash_after: int | None = None) -> int:  # fmt: skip
+    """Train (or resume, or finish) one run in this process; return an exit code."""
+    run_dir, code = prepare_run(out, lib, task, seed, settings, settings.steps)
+    if code is not None:
+        return code
     if lib == "sb3":
         return run_sb3(run_dir, task, seed, settings, crash_after)
     return run_tqc_rl(run_dir, lib, task, seed, settings, crash_after)
 
 
 # --------------------------------------------------------------------------- parent
-def launch(plan: Sequence[tuple[str, str, int]], settings: Settings, out: Path, workers: int,
-           crash_after: int | None = None) -> dict[tuple[str, str, int], int]:  # fmt: skip
-    """Run each ``(lib, task, seed)`` as a subprocess, ``workers`` at once; exit codes."""
+def launch(plan: Sequence[tuple[str, str, int]], settings: Any, out: Path, workers: int,
+           crash_after: int | None = None, module: str = "bench.learning",
+           ) -> dict[tuple[str, str, int], int]:  # fmt: skip
+    """Run each ``(lib, task, seed)`` as a subprocess ``python -m <module> --one lib task
+    seed --out=<out> <settings.cli()>``, ``workers`` at once, ``settings.threads`` threads
+    each; their exit codes."""
     root = str(Path(__file__).resolve().parents[1])
     threads = str(settings.threads)
     path = os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])
@@ -550,7 +577,7 @@ def launch(plan: Sequence[tuple[str, str, int]], settings: Settings, out: Path, 
                 run_dir = run_dir_of(out, *key)
                 run_dir.mkdir(parents=True, exist_ok=True)
                 log = open(run_dir / LOG_FILE, "a")
-                command = [sys.executable, "-m", "bench.learning", "--one", *map(str, key),
+                command = [sys.executable, "-m", module, "--one", *map(str, key),
                            f"--out={out}", *settings.cli(), *extra]  # fmt: skip
                 log.write(f"$ {' '.join(command)}\n")
                 log.flush()
@@ -577,13 +604,18 @@ def launch(plan: Sequence[tuple[str, str, int]], settings: Settings, out: Path, 
     return codes
 
 
+def found_runs(out: Path, libs: Sequence[str]) -> Iterator[tuple[Path, str, str, int]]:
+    """``(run_dir, lib, task, seed)`` of every run directory of ``libs`` under ``out``."""
+    for run_dir in sorted(out.glob("*/*/seed*")):
+        lib, task, seed = run_dir.parent.parent.name, run_dir.parent.name, run_dir.name[4:]
+        if lib in libs and seed.isdigit() and run_dir.is_dir():
+            yield run_dir, lib, task, int(seed)
+
+
 def collect(out: Path) -> tuple[list[list[Any]], list[dict[str, Any]]]:
     """Every evaluation row and one summary row per run directory found under ``out``."""
     evaluation_rows, summaries = [], []
-    for run_dir in sorted(out.glob("*/*/seed*")):
-        lib, task, seed = run_dir.parent.parent.name, run_dir.parent.name, int(run_dir.name[4:])
-        if lib not in LIBS or not run_dir.is_dir():
-            continue
+    for run_dir, lib, task, seed in found_runs(out, LIBS):
         evaluations = read_evaluations(run_dir)
         evaluation_rows += [[lib, task, seed, int(s), m, d] for s, m, d in evaluations]
         summary = _read_json(run_dir / SUMMARY_FILE) or {}
@@ -615,23 +647,33 @@ def _mean_std(values: Sequence[float | None]) -> str:
     return f"{np.mean(values):.1f} +- {np.std(values):.1f}"
 
 
+def write_merged(out: Path, evaluation_columns: Sequence[str], evaluation_rows: list[list[Any]],
+                 summary_columns: Sequence[str], summaries: list[dict[str, Any]],
+                 ) -> dict[tuple[str, str], list[dict[str, Any]]]:  # fmt: skip
+    """Write ``<out>/evaluations.csv`` and ``<out>/summary.csv``; the summaries grouped by
+    ``(task, lib)``."""
+    with open(out / "evaluations.csv", "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(evaluation_columns)
+        writer.writerows(evaluation_rows)
+    with open(out / "summary.csv", "w", newline="") as file:
+        writer = csv.DictWriter(file, summary_columns)
+        writer.writeheader()
+        writer.writerows(summaries)
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for row in summaries:
+        groups.setdefault((row["task"], row["lib"]), []).append(row)
+    return groups
+
+
 def report(out: Path) -> int:
     """Merge the runs under ``out`` into the CSVs, print the table, draw the figures."""
     evaluation_rows, summaries = collect(out)
     if not summaries:
         print(f"no runs under {out}")
         return 1
-    with open(out / "evaluations.csv", "w", newline="") as file:
-        writer = csv.writer(file)
-        writer.writerow(["lib", "task", "seed", "step", "return_mean", "return_std"])
-        writer.writerows(evaluation_rows)
-    with open(out / "summary.csv", "w", newline="") as file:
-        writer = csv.DictWriter(file, SUMMARY_COLUMNS)
-        writer.writeheader()
-        writer.writerows(summaries)
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for row in summaries:
-        groups.setdefault((row["task"], row["lib"]), []).append(row)
+    evaluation_columns = ["lib", "task", "seed", "step", "return_mean", "return_std"]
+    groups = write_merged(out, evaluation_columns, evaluation_rows, SUMMARY_COLUMNS, summaries)
     print(f"{'task':<15} {'lib':<12} {'seeds':>9} {'last step':>10} {'final score':>18} "
           f"{'steps/s':>8} {'excl eval':>9} {'per CPU s':>9}")  # fmt: skip
     for (task, lib), rows in sorted(groups.items()):
@@ -648,6 +690,20 @@ def report(out: Path) -> int:
     return 0
 
 
+def draw_mean_std(axes: Any, lib: str, runs: dict[int, list[tuple[int, float]]]) -> None:
+    """One line on ``axes``: mean +- std over the seeds of ``runs`` (seed -> (step, value)
+    pairs), cut to the evaluations every seed has reached; nothing for no runs."""
+    if not runs:
+        return
+    length = min(len(run) for run in runs.values())
+    steps = [step for step, _ in next(iter(runs.values()))[:length]]
+    values = np.array([[value for _, value in run[:length]] for run in runs.values()])
+    mean, std = values.mean(0), values.std(0)
+    label = f"{lib} ({len(runs)} seed{'s' * (len(runs) > 1)}, to step {steps[-1]})"
+    (line,) = axes.plot(steps, mean, label=label)
+    axes.fill_between(steps, mean - std, mean + std, alpha=0.2, color=line.get_color())
+
+
 def plot_task(out: Path, task: str, rows: list[list[Any]]) -> None:
     """``learning_<task>.png``: mean +- std over seeds per library, cut to common steps."""
     import matplotlib
@@ -662,15 +718,7 @@ def plot_task(out: Path, task: str, rows: list[list[Any]]) -> None:
         for row_lib, _, seed, step, mean, _ in rows:
             if row_lib == lib:
                 runs.setdefault(seed, []).append((step, mean))
-        if not runs:
-            continue
-        length = min(len(run) for run in runs.values())
-        steps = [step for step, _ in next(iter(runs.values()))[:length]]
-        returns = np.array([[mean for _, mean in run[:length]] for run in runs.values()])
-        mean, std = returns.mean(0), returns.std(0)
-        label = f"{lib} ({len(runs)} seed{'s' * (len(runs) > 1)}, to step {steps[-1]})"
-        (line,) = axes.plot(steps, mean, label=label)
-        axes.fill_between(steps, mean - std, mean + std, alpha=0.2, color=line.get_color())
+        draw_mean_std(axes, lib, runs)
     axes.set_title(f"{task}: mean +- std over seeds")
     axes.set_xlabel("environment steps")
     axes.set_ylabel("evaluation return (deterministic policy)")
@@ -722,27 +770,38 @@ def _seeds(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(str(error)) from None
 
 
+def add_plan_arguments(parser: argparse.ArgumentParser, tasks: Sequence[str],
+                       default_tasks: str, libs: Sequence[str], default: Any, out_name: str,
+                       seeds: Callable[[str], list[int]] = _seeds,
+                       seeds_help: str = "e.g. 0-2 or 0,3 (default 0-2)",
+                       steps_help: str | None = None) -> Callable[..., Any]:  # fmt: skip
+    """The options every comparison plan has (``default``: its settings' defaults); the
+    parser's ``add_argument`` for the rest."""
+    add = parser.add_argument
+    add("--tasks", type=_choices(list(tasks), "task"), default=default_tasks.split(","))
+    add("--seeds", type=seeds, default=[0, 1, 2], help=seeds_help)
+    add("--libs", type=_choices(libs, "lib"), default=["tqc_rl", "sb3"])
+    add("--steps", type=_positive, default=default.steps, help=steps_help)
+    add("--eval-interval", type=_positive, default=default.eval_interval)
+    add("--eval-episodes", type=_positive, default=default.eval_episodes)
+    add("--checkpoint-interval", type=_positive, default=default.checkpoint_interval)
+    add("--out", type=Path, default=Path.home() / "runs" / out_name)
+    add("--workers", type=_positive, default=None, help="runs at once (default: all)")
+    add("--threads", type=_positive, default=default.threads, help="torch threads per run")
+    add("--plot-only", action="store_true", help="merge, tabulate and plot what is on disk")
+    add("--one", nargs=3, metavar=("LIB", "TASK", "SEED"), help=argparse.SUPPRESS)
+    return add
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="python -m bench.learning", description=__doc__.splitlines()[0])
     default = Settings()
-    add = parser.add_argument
-    add("--tasks", type=_choices(list(TASKS), "task"), default=DEFAULT_TASKS.split(","))
-    add("--seeds", type=_seeds, default=[0, 1, 2], help="e.g. 0-2 or 0,3 (default 0-2)")
-    add("--libs", type=_choices(LIBS, "lib"), default=["tqc_rl", "sb3"])
-    add("--steps", type=_positive, default=default.steps)
-    add("--eval-interval", type=_positive, default=default.eval_interval)
-    add("--eval-episodes", type=_positive, default=default.eval_episodes)
+    add = add_plan_arguments(parser, list(TASKS), DEFAULT_TASKS, LIBS, default, "learning")
     add("--random-steps", type=int, default=default.random_steps)
     add("--n-critics", type=_positive, default=default.n_critics)
     add("--cells", type=_cells, default=default.cells)
-    add("--checkpoint-interval", type=_positive, default=default.checkpoint_interval)
-    add("--out", type=Path, default=Path.home() / "runs" / "learning")
-    add("--workers", type=_positive, default=None, help="runs at once (default: all)")
-    add("--threads", type=_positive, default=default.threads, help="torch threads per run")
     add("--device", default=default.device)
     add("--no-compile", action="store_true", help="tqc_rl: eager update, no torch.compile")
-    add("--plot-only", action="store_true", help="merge, tabulate and plot what is on disk")
-    add("--one", nargs=3, metavar=("LIB", "TASK", "SEED"), help=argparse.SUPPRESS)
     add("--crash-after", type=int, default=None, help=argparse.SUPPRESS)  # tests: die there
     return parser
 
@@ -764,26 +823,50 @@ def main(argv: Sequence[str] | None = None) -> int:
         device=args.device,
         compile=not args.no_compile,
     )
+    return run_command(
+        args,
+        settings,
+        lambda lib, task, seed, out: run_one(lib, task, seed, settings, out, args.crash_after),
+        report,
+        lambda task: settings.steps,
+    )
+
+
+def run_command(args: argparse.Namespace, settings: Any,
+                run_one: Callable[[str, str, int, Path], int], report: Callable[[Path], int],
+                steps_of: Callable[[str], int], module: str = "bench.learning") -> int:  # fmt: skip
+    """What ``main`` does once ``settings`` are parsed: one run (``--one``), the report
+    (``--plot-only``) or the plan (:func:`run_plan`)."""
     out = args.out.expanduser().resolve()
     if args.one:
         lib, task, seed = args.one
-        return run_one(lib, task, int(seed), settings, out, args.crash_after)
+        return run_one(lib, task, int(seed), out)
     if args.plot_only:
         return report(out)
+    return run_plan(args, settings, out, steps_of, report, module)
+
+
+def run_plan(args: argparse.Namespace, settings: Any, out: Path, steps_of: Callable[[str], int],
+             report: Callable[[Path], int], module: str = "bench.learning") -> int:  # fmt: skip
+    """Launch every run of ``args.tasks`` x ``args.seeds`` x ``args.libs`` that is not
+    finished (``steps_of(task)`` steps) and was not started with other settings, then
+    ``report``; 1 where a run failed or was refused, else 0."""
     plan, failed = [], 0
     for task in args.tasks:
         for seed in args.seeds:
             for lib in args.libs:
                 run_dir = run_dir_of(out, lib, task, seed)
                 mismatch = settings_mismatch(run_dir, settings)
-                if is_finished(run_dir, settings.steps):
+                if is_finished(run_dir, steps_of(task)):
                     print(f"skip {lib} {task} seed{seed}: finished")
                 elif mismatch:
                     print(f"error: {mismatch}; use another --out")
                     failed += 1
                 else:
                     plan.append((lib, task, seed))
-    codes = launch(plan, settings, out, args.workers or max(len(plan), 1), args.crash_after)
+    crash_after = getattr(args, "crash_after", None)
+    workers = args.workers or max(len(plan), 1)
+    codes = launch(plan, settings, out, workers, crash_after, module)
     failed += sum(code != 0 for code in codes.values())
     out.mkdir(parents=True, exist_ok=True)
     report(out)

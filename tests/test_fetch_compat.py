@@ -15,9 +15,9 @@ from tqc_rl.goals.fetch_compat import joint_types_compare, patch_fetch_joint_typ
 
 
 def test_a_fetch_reach_rollout_runs_after_the_patch():
-    needed = not joint_types_compare()
-    assert patch_fetch_joint_types() == needed  # patches exactly where MuJoCo needs it
+    patch_fetch_joint_types()  # (perhaps done before, by another test)
     assert patch_fetch_joint_types() is False  # once
+    assert (mujoco_utils.mujoco is not mujoco) == (not joint_types_compare())  # where needed
     joint_types = mujoco_utils.mujoco.mjtJoint
     for name, member in mujoco.mjtJoint.__members__.items():
         assert getattr(joint_types, name) == int(member)
