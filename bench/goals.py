@@ -8,7 +8,7 @@ episodes continue its generator), each run's ``evaluations.csv`` holding rows
 ``step,mean,std,success_rate`` (``success_rate``: the share of episodes whose last step's
 info says ``is_success``, or ``success`` for the point mazes). One row of the comparison::
 
-    python -m bench.goals --tasks PandaReach-v3 --seeds 3 --libs tqc_rl,sb3 --steps 20000
+    python -m bench.goals --tasks PandaReach-v3 --seeds 0-2 --libs tqc_rl,sb3 --steps 20000
 
 * **tqc_rl** runs ``tqc-rl train <recipe> seed=S total_steps=N eval.interval=K
   eval.episodes=E ...`` as a subprocess with ``logging.root`` inside the run's folder; the
@@ -41,7 +41,7 @@ process; tqc_rl: the ``tqc-rl train`` child, summed over its attempts); and
 ``env_steps_per_cpu_s``, env steps / CPU time, the rate to compare when more runs than
 cores share the machine.
 
-    python -m bench.goals [--tasks PandaReach-v3,...] [--seeds 0-2 | --seeds 3] [--libs
+    python -m bench.goals [--tasks PandaReach-v3,...] [--seeds 0-2] [--libs
         tqc_rl,sb3] [--steps N (default: the zoo's)] [--eval-interval 1000]
         [--eval-episodes 10] [--final-window 5] [--learning-starts N] [--out DIR]
         [--workers N] [--threads 1] [--checkpoint-interval 10000] [--plot-only]
@@ -72,7 +72,6 @@ from bench.learning import (
     _Parser,
     _positive,
     _read_json,
-    _seeds,
     _write_atomic,
     add_plan_arguments,
     draw_mean_std,
@@ -82,6 +81,7 @@ from bench.learning import (
     sb3_episodes,
     write_merged,
 )
+from tqc_rl.goals import register_goal_envs
 from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, SUCCESS_KEY
 from tqc_rl.train.plotting import read_evaluations
 from tqc_rl.train.rundir import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
@@ -288,14 +288,6 @@ def run_tqc_rl(run_dir: Path, task: str, seed: int, settings: GoalSettings) -> i
 
 
 # --------------------------------------------------------------------------- sb3
-def register_envs() -> None:
-    """Register panda-gym's and Gymnasium-Robotics' envs; let Fetch run on this MuJoCo."""
-    from tqc_rl.goals import register_goal_envs
-
-    if "gymnasium_robotics" in register_goal_envs():
-        from tqc_rl.goals.fetch_compat import patch_fetch_joint_types
-
-        patch_fetch_joint_types()
 
 
 def zoo_entry(task: str) -> dict[str, Any]:
@@ -339,7 +331,7 @@ def run_sb3(run_dir: Path, task: str, seed: int, settings: GoalSettings) -> int:
     from stable_baselines3.common.vec_env import VecNormalize
 
     torch.set_num_threads(settings.threads)
-    register_envs()
+    register_goal_envs()
     _fresh_goal_start(run_dir)
     steps = settings.steps_for(task)
     started = time.perf_counter()
@@ -464,18 +456,10 @@ class _GoalParser(_Parser):
         self.exit(2, f"bench.goals: error: {message}\n")
 
 
-def _seed_list(text: str) -> list[int]:
-    """``3``: seeds 0-2 (a count); ``0-2`` or ``0,3``: those seeds."""
-    if text.isdigit():
-        return list(range(_positive(text)))
-    return _seeds(text)
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = _GoalParser(prog="python -m bench.goals", description=__doc__.splitlines()[0])
     default = GoalSettings()
     add = add_plan_arguments(parser, list(TASKS), DEFAULT_TASKS, LIBS, default, "goals",
-                             seeds=_seed_list, seeds_help="a count (3), or 0-2, or 0,3",
                              steps_help="default: the zoo entry's n_timesteps")  # fmt: skip
     add("--final-window", type=_positive, default=default.final_window)
     add("--learning-starts", type=_positive, default=None, help="default: zoo's / recipe's")

@@ -19,7 +19,7 @@ from bench.goals import (
 pytest.importorskip("panda_gym")
 ARGS = [
     "--tasks=PandaReach-v3",
-    "--seeds=1",  # a count: seed 0
+    "--seeds=0",
     "--libs=sb3",
     "--steps=200",
     "--learning-starts=100",

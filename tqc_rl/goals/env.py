@@ -13,7 +13,9 @@ stay as entries. The success flag of the step's info becomes an ``is_success`` e
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import io
 from collections.abc import Callable
 from typing import Any
 
@@ -26,6 +28,7 @@ from torchrl.data import Categorical, Composite
 from torchrl.envs import CatTensors, TransformedEnv
 from torchrl.envs.gym_like import BaseInfoDictReader
 
+from tqc_rl.goals.fetch_compat import patch_fetch_joint_types
 from tqc_rl.train.env import make_env
 from tqc_rl.train.evaluate import SUCCESS_KEY
 
@@ -39,16 +42,19 @@ TerminatedFn = Callable[[Tensor, Tensor], Tensor]  # the same, -> bool [B, 1]
 
 
 def register_goal_envs() -> list[str]:
-    """Import the installed :data:`GOAL_ENV_PACKAGES` (their envs register on import);
-    the names of those imported."""
+    """Import the installed :data:`GOAL_ENV_PACKAGES` (their envs register on import), with
+    :func:`~tqc_rl.goals.fetch_compat.patch_fetch_joint_types`; the names of those imported."""
     imported = []
     for name in GOAL_ENV_PACKAGES:
         try:
-            module = importlib.import_module(name)
+            # gymnasium-robotics prints a notice about its Adroit envs when imported
+            with contextlib.redirect_stderr(io.StringIO()):
+                module = importlib.import_module(name)
         except ImportError:
             continue
         if name == "gymnasium_robotics":
             gymnasium.register_envs(module)
+            patch_fetch_joint_types()  # the Fetch tasks on MuJoCo >= 3.12
         imported.append(name)
     return imported
 
