@@ -15,7 +15,10 @@ round by round, medians over rounds, each per batch:
 * ``normalize``: :class:`~tqc_rl.goals.RunningNormalizer` on both observations;
 * ``update``: one TQC update (``Updater.step``).
 
-    python -m bench.her_cost [--rounds 7] [--batches 50] [--device cpu] [--json]
+``--compile`` runs the update and the relabeller's goal search through ``torch.compile``,
+as the goal recipes do.
+
+    python -m bench.her_cost [--rounds 7] [--batches 50] [--device cpu] [--compile] [--json]
 """
 
 from __future__ import annotations
@@ -45,7 +48,6 @@ ZOO_REACH = [
     "optim.alpha_lr=1e-3",
     "loss.gamma=0.95",
     f"replay.batch_size={BATCH}",
-    "optim.compile=false",
 ]
 
 
@@ -81,13 +83,15 @@ def goal_buffer(device: str, seed: int = 0) -> TensorDictReplayBuffer:
     return buffer
 
 
-def contenders(device: str) -> dict[str, Callable[[], object]]:
-    config = apply_overrides(TrainConfig(device=device), ZOO_REACH)
+def contenders(device: str, compile: bool = False) -> dict[str, Callable[[], object]]:
+    overrides = [*ZOO_REACH, f"optim.compile={str(compile).lower()}"]
+    config = apply_overrides(TrainConfig(device=device), overrides)
     specs = EnvSpecs(OBS + GOAL, Bounded(-1.0, 1.0, (ACT,), device=device))
     updater = build_algorithm(config, specs).updater
     buffer = goal_buffer(device)
     generator = torch.Generator(device=device).manual_seed(1)
-    relabeller = HindsightRelabeller(distance_threshold_reward(0.05), GOAL, EPISODE)
+    reward = distance_threshold_reward(0.05)
+    relabeller = HindsightRelabeller(reward, GOAL, EPISODE, compile=compile)
     normalizer = RunningNormalizer(OBS + GOAL).to(device)
     normalizer.update(buffer.storage[:STORED]["observation"])
     batch = buffer.sample()
@@ -124,9 +128,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rounds", type=int, default=7, help="interleaved timing rounds")
     parser.add_argument("--batches", type=int, default=50, help="calls per round and contender")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--compile", action="store_true", help="the compiled update (recipes')")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    timed = contenders(args.device)
+    timed = contenders(args.device, args.compile)
     for step in timed.values():  # warm-up (Adam's lazy state, allocator)
         for _ in range(3):
             step()

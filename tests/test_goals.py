@@ -143,6 +143,19 @@ def test_strategies_match_reference(strategy, wrapped):
         assert torch.equal(out["next", "reward"][row], expected)
 
 
+@pytest.mark.parametrize("strategy", ["future", "final", "episode"])
+def test_compiled_goal_search_equals_eager(strategy):
+    buffer, _ = hand_made_buffer([3, 5, 1, 4, 2], 11, last_running=True)
+    batch, _ = every_slot(buffer)
+    outs = []
+    for compile in (False, True):
+        relabeller = HindsightRelabeller(
+            reward_fn, GOAL, max_episode_steps=5, strategy=strategy, compile=compile
+        )
+        outs.append(relabeller.relabel(batch.clone(), buffer, torch.Generator().manual_seed(3)))
+    assert (outs[0] == outs[1]).all()
+
+
 def test_future_goals_stay_in_the_episode_and_ahead():
     buffer, episodes = hand_made_buffer([3, 4, 2], capacity=16, last_running=True)
     for seed in range(20):

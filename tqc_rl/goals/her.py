@@ -68,6 +68,9 @@ class HindsightRelabeller:
             relabelled transition's ``terminated`` (and ``done``) are recomputed with it,
             so that the critics do not bootstrap past a reached hindsight goal (nor stop
             at the original goal). ``None`` (default): they are kept as stored.
+        compile: find the goals' slots (:func:`goal_sources`, the episode-bound search)
+            through ``torch.compile``: the same numbers, one fused kernel instead of a few
+            dozen small ones.
     """
 
     reward_fn: RewardFn
@@ -76,6 +79,7 @@ class HindsightRelabeller:
     strategy: str = "future"
     n_sampled_goal: int = 4
     terminated_fn: TerminatedFn | None = None
+    compile: bool = False
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -88,7 +92,11 @@ class HindsightRelabeller:
 
     @classmethod
     def for_env(
-        cls, env: TransformedEnv, strategy: str = "future", n_sampled_goal: int = 4
+        cls,
+        env: TransformedEnv,
+        strategy: str = "future",
+        n_sampled_goal: int = 4,
+        compile: bool = False,
     ) -> HindsightRelabeller:
         """The relabeller of a goal env (:func:`~tqc_rl.goals.env.make_goal_env`): its
         reward, goal size, time limit and termination on success.
@@ -107,6 +115,7 @@ class HindsightRelabeller:
             strategy=strategy,
             n_sampled_goal=n_sampled_goal,
             terminated_fn=goal_terminated_fn(env),
+            compile=compile,
         )
 
     @property
@@ -134,8 +143,11 @@ class HindsightRelabeller:
         size = index.shape[0]
         draws = torch.rand(2, size, generator=generator, device=generator.device).to(device)
         relabel = draws[0] < self.her_ratio
-        offset = self._goal_offsets(data, index, capacity, writes, draws[1])
-        source = _wrap(index + offset, capacity)
+        step_count = data.get("step_count").reshape(capacity)
+        horizon = min(self.max_episode_steps, capacity - 1)
+        sources = _compiled_goal_sources if self.compile else goal_sources
+        writes = torch.tensor(writes, device=device)
+        source = sources(step_count, index, writes, draws[1], capacity, horizon, self.strategy)
         goal = data.get(("next", "achieved_goal"))[source].to(batch.device)
         achieved = batch.get(("next", "achieved_goal"))
         mask = relabel.to(batch.device).unsqueeze(-1)
@@ -155,29 +167,45 @@ class HindsightRelabeller:
             batch.set(("next", "done"), terminated | batch.get(("next", "truncated")))
         return batch
 
-    def _goal_offsets(
-        self, data: TensorDictBase, index: Tensor, capacity: int, writes: int, uniform: Tensor
-    ) -> Tensor:
-        """Offsets ``[B]`` from ``index`` to each goal's transition (same episode)."""
-        horizon = min(self.max_episode_steps, capacity - 1)
-        steps = torch.arange(1, horizon + 1, device=index.device)
-        # writes from each sampled slot's last write on (itself included), in [1, capacity]
-        remaining = writes % capacity - index
-        remaining = torch.where(remaining > 0, remaining, remaining + capacity)
-        step_count = data.get("step_count").reshape(capacity)
-        # the episode goes on to slot k while slot k holds a later write of the episode
-        later = step_count.take(_wrap(index.unsqueeze(-1) + steps, capacity))  # [B, H]
-        stop = (later == 0) | (steps >= remaining.unsqueeze(-1))
-        stop[:, -1] = True
-        n_future = stop.int().argmax(dim=-1) + 1  # this transition to the episode's end
-        if self.strategy == "final":
-            return n_future - 1
-        if self.strategy == "future":
-            return (uniform * n_future).long().clamp_max(n_future - 1)
-        # episode: the earlier transitions of the episode that are not overwritten
-        n_past = torch.minimum(step_count.take(index), min(writes, capacity) - remaining)
+
+def goal_sources(
+    step_count: Tensor,
+    index: Tensor,
+    writes: Tensor,
+    uniform: Tensor,
+    capacity: int,
+    horizon: int,
+    strategy: str,
+) -> Tensor:
+    """The slots ``[B]`` whose ``("next", "achieved_goal")`` are the goals of the
+    transitions at ``index`` ``[B]``, drawn by ``strategy`` with ``uniform`` ``[B]`` in
+    ``[0, 1)``, among the transitions of each one's episode (the module docstring).
+
+    ``step_count`` ``[capacity]`` is the storage's, ``writes`` the buffer's write count (a
+    0-d tensor, so that a compiled version does not specialise on it), ``horizon`` the
+    longest episode that is looked for (``< capacity``).
+    """
+    steps = torch.arange(1, horizon + 1, device=index.device)
+    # writes from each sampled slot's last write on (itself included), in [1, capacity]
+    remaining = writes % capacity - index
+    remaining = torch.where(remaining > 0, remaining, remaining + capacity)
+    # the episode goes on to slot k while slot k holds a later write of the episode
+    later = step_count.take(_wrap(index.unsqueeze(-1) + steps, capacity))  # [B, H]
+    stop = (later == 0) | (steps >= remaining.unsqueeze(-1))
+    stop[:, -1] = True
+    n_future = stop.int().argmax(dim=-1) + 1  # this transition to the episode's end
+    if strategy == "final":
+        offset = n_future - 1
+    elif strategy == "future":
+        offset = (uniform * n_future).long().clamp_max(n_future - 1)
+    else:  # episode: the earlier transitions of the episode that are not overwritten
+        n_past = torch.minimum(step_count.take(index), writes.clamp_max(capacity) - remaining)
         total = n_past + n_future
-        return (uniform * total).long().clamp_max(total - 1) - n_past
+        offset = (uniform * total).long().clamp_max(total - 1) - n_past
+    return _wrap(index + offset, capacity)
+
+
+_compiled_goal_sources = torch.compile(goal_sources, dynamic=False)
 
 
 def _wrap(slot: Tensor, capacity: int) -> Tensor:

@@ -190,7 +190,9 @@ class Trainer:
         self.algorithm = build_algorithm(config, specs)
         her = config.her
         self.relabeller = (
-            HindsightRelabeller.for_env(self.env, her.strategy, her.n_sampled_goal)
+            HindsightRelabeller.for_env(
+                self.env, her.strategy, her.n_sampled_goal, compile=config.optim.compile
+            )
             if her.enabled
             else None
         )
