@@ -8,6 +8,7 @@ holds 20 000 transitions (the zoo's run length) of 50-step episodes. Timed, inte
 round by round, medians over rounds, each per batch:
 
 * ``sample``: ``buffer.sample()`` (the loop draws its batch anyway);
+* ``clone``: ``batch.clone()``, which the two below include (they change the batch);
 * ``relabel``: :meth:`~tqc_rl.goals.HindsightRelabeller.relabel` of that batch with the
   on-device threshold reward;
 * ``relabel_env_reward``: the same with panda-gym's own ``compute_reward`` (a NumPy
@@ -105,6 +106,7 @@ def contenders(device: str, compile: bool = False) -> dict[str, Callable[[], obj
 
     timed = {
         "sample": buffer.sample,
+        "clone": batch.clone,  # relabel and normalize are timed on a clone of the batch
         "relabel": lambda: relabeller.relabel(batch.clone(), buffer, generator),
         "normalize": lambda: normalizer.normalize_batch(batch.clone()),
         "update": update,
