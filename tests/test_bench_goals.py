@@ -69,9 +69,9 @@ def test_sb3_gets_the_zoo_settings_of_the_task():
     from stable_baselines3 import HerReplayBuffer
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from bench.goals import register_envs
+    from tqc_rl.goals import register_goal_envs
 
-    register_envs()
+    register_goal_envs()
     env = make_sb3_env("PandaReach-v3")
     assert isinstance(env, VecNormalize) and env.norm_obs and env.norm_reward
     assert env.gamma == 0.95  # the zoo passes the entry's gamma to VecNormalize
