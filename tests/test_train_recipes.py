@@ -21,7 +21,7 @@ from tqc_rl.train.rundir import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, 
 
 RECIPES_DIR = Path(__file__).resolve().parents[1] / "recipes"
 SINGLE_RUN_RECIPES = [name for name, recipe in RECIPES.items() if len(recipe.build()) == 1]
-SMOKE = tiny_run()
+SMOKE = tiny_run({"random_steps": 0})  # the goal and fast recipes start with random steps
 
 
 @pytest.fixture(scope="module")
