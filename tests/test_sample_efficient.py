@@ -345,6 +345,9 @@ def test_compiled_update_with_the_options_matches_eager() -> None:
         (["algorithm=td3", "loss.top_quantiles_to_drop_per_net=none", "loss.pooled=false",
           "networks.n_quantiles=1", "optim.reset_temperature=true"],
          "optim.reset_temperature applies to a learned temperature"),
+        (["optim.actor_delay=0"], "optim.actor_delay must be >= 1, got 0"),
+        (["variant=TD3", "optim.actor_delay=2"],
+         "optim.actor_delay=2 applies to algorithm=tqc and sac; td3 delays its actor by its own"),
     ],
 )  # fmt: skip
 def test_bad_values_are_named_by_their_key(overrides: list[str], message: str) -> None:
@@ -439,3 +442,107 @@ def test_loop_resets_the_networks_at_the_interval_and_resumes_exactly(tmp_path) 
     train(loop_config(tmp_path, *extra, "total_steps=170"), run_dir=tmp_path / "h")
     resume(tmp_path / "h", ["total_steps=300"])
     compare_with_straight(straight.run_dir, tmp_path / "h", 300)
+
+
+# ---------------------------------------------------------------- the delayed actor
+ACTOR_AND_ALPHA = (0, 2)  # the Updater's param groups: actor, critics, log_alpha
+
+
+def delayed_by_hand(updater: Updater, steps: range, delay: int) -> None:
+    """An ``actor_delay=1`` updater's parts driven by hand: the full backward, then the
+    actor's and the temperature's gradients dropped unless the call is a ``delay``-th."""
+    for step in steps:
+        torch.manual_seed(step)
+        out = updater.loss(transition_batch(16, OBS, ACT, seed=step))
+        updater.optimizer.zero_grad(set_to_none=True)
+        total_loss(out).backward()
+        if (step + 1) % delay:
+            for index in ACTOR_AND_ALPHA:
+                for param in updater.optimizer.param_groups[index]["params"]:
+                    param.grad = None
+        updater.optimizer.step()
+        updater.target_updater.step()
+
+
+def actor_and_alpha(updater: Updater) -> list[Tensor]:
+    groups = updater.optimizer.param_groups
+    return [p.detach().clone() for index in ACTOR_AND_ALPHA for p in groups[index]["params"]]
+
+
+def test_actor_delay_steps_the_actor_and_alpha_every_delay_th_update_only() -> None:
+    """actor_delay=3 over 6 updates: the actor and log_alpha move at the 3rd and 6th
+    (0-based 2 and 5), their Adam steps count 2; the critics step at every update."""
+    delayed, every = Updater(build_loss(), actor_delay=3), Updater(build_loss())
+    moved = []
+    for step in range(6):
+        before = actor_and_alpha(delayed)
+        outputs = []
+        for updater in (delayed, every):
+            torch.manual_seed(step)
+            outputs.append(updater.step(transition_batch(16, OBS, ACT, seed=step)))
+        assert outputs[0].keys() == outputs[1].keys()  # every loss output, every call
+        after = actor_and_alpha(delayed)
+        changed = [not torch.equal(a, b) for a, b in zip(before, after, strict=True)]
+        assert all(changed) or not any(changed), step
+        moved.append(all(changed))
+        if step == 0:  # the same critics' update from the same parameters
+            a, b = delayed.loss.state_dict(), every.loss.state_dict()
+            assert all(torch.equal(a[k], b[k]) for k in a if "qvalue_network" in k)
+    assert moved == [False, False, True, False, False, True]
+    assert delayed.critic_steps == 6
+    steps = [delayed.optimizer.state[p]["step"].item()
+             for group in delayed.optimizer.param_groups for p in group["params"]]  # fmt: skip
+    critics = len(delayed.critic_params)
+    assert steps.count(6.0) == critics and steps.count(2.0) == len(steps) - critics
+    reference = Updater(build_loss())
+    delayed_by_hand(reference, range(6), delay=3)
+    expected = tensors(reference)
+    assert tensors(delayed).keys() == expected.keys()
+    for key, value in tensors(delayed).items():
+        assert torch.equal(value, expected[key]), key
+
+
+def test_actor_delay_resumes_its_phase_from_the_state_dict() -> None:
+    straight = Updater(build_loss(), actor_delay=3)
+    run_steps(straight, range(6))
+    first = Updater(build_loss(), actor_delay=3)
+    run_steps(first, range(4))
+    state = first.state_dict()
+    assert state["critic_steps"] == 4
+    resumed = Updater(build_loss(seed=1), actor_delay=3)
+    resumed.load_state_dict(state)
+    run_steps(resumed, range(4, 6))
+    assert resumed.critic_steps == 6
+    expected = tensors(straight)
+    for key, value in tensors(resumed).items():
+        assert torch.equal(value, expected[key]), key
+
+
+def test_actor_delay_is_checked_passed_and_not_vectorized() -> None:
+    with pytest.raises(ValueError, match="actor_delay must be an integer >= 1, got 0"):
+        Updater(build_loss(), actor_delay=0)
+    specs = EnvSpecs(observation_dim=OBS, action_spec=SPEC)
+    sac = ["algorithm=sac", "loss.top_quantiles_to_drop_per_net=none", "loss.pooled=false",
+           "optim.actor_delay=4"]  # fmt: skip
+    config = apply_overrides(TrainConfig(), sac)
+    validate_config(config)
+    assert build_algorithm(config, specs).updater.actor_delay == 4
+    assert build_algorithm(TrainConfig(), specs).updater.actor_delay == 1
+    from tqc_rl.update import VectorizedUpdater
+
+    with pytest.raises(ValueError, match=r"every update \(actor_delay=1\)"):
+        VectorizedUpdater([Updater(build_loss(), actor_delay=2)])
+
+
+@pytest.mark.xdist_group("compile")
+@torch._inductor.config.patch(fallback_random=True)  # compiled code draws eager's numbers
+def test_compiled_update_with_an_actor_delay_matches_eager() -> None:
+    """Both compiled variants (with and without the actor step), each run twice."""
+    eager = Updater(build_loss(), actor_delay=2)
+    compiled = Updater(build_loss(), actor_delay=2, compile=True)
+    for updater in (eager, compiled):
+        run_steps(updater, range(4))
+    expected = tensors(eager)
+    assert tensors(compiled).keys() == expected.keys()
+    for key, value in tensors(compiled).items():
+        torch.testing.assert_close(value, expected[key], rtol=1e-5, atol=1e-6, msg=key)

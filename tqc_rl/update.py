@@ -1,5 +1,5 @@
 """The updaters: one gradient update of a loss (loss, backward, optimizers, target update),
-and TD3's delayed variant."""
+optionally with a delayed actor, and TD3's delayed variant."""
 
 from __future__ import annotations
 
@@ -50,6 +50,12 @@ def graph_replay(
     return CudaGraphModule(update, in_keys=[], out_keys=[], warmup=CUDAGRAPH_WARMUP)
 
 
+def _check_delay(name: str, value: int) -> None:
+    """Raise ``ValueError`` unless ``value`` (updates per actor step) is an integer >= 1."""
+    if not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+
+
 @torch.compiler.disable
 def _eager_target_step(target_updater: SoftUpdate) -> None:
     """``target_updater.step()`` outside ``torch.compile``: dynamo would guard on every
@@ -69,6 +75,15 @@ class Updater:
     actor and the critics (not of the temperature). :meth:`reset_networks` reinitialises
     the networks (periodic resets).
 
+    With ``actor_delay`` ``d > 1`` (DroQ's and sbx's ``policy_delay``) only every ``d``-th
+    call (the ``d``-th, ``2d``-th, ...: :attr:`critic_steps`, the calls so far, divisible
+    by ``d``, as :class:`TD3Updater` counts) steps the actor and the temperature; the other
+    calls back-propagate into the critics only, so the actor's and ``log_alpha``'s
+    gradients stay ``None`` and Adam leaves their values, moments and step counts alone.
+    The critics and their soft target update step every call, and every call returns all
+    the loss outputs. The two updates are two functions, compiled (and captured) apart,
+    picked outside them.
+
     The update (loss, backward, Adam step, target update) is one function, ``_update``,
     run eagerly, through ``torch.compile`` (``compile``) and, on CUDA, captured once as a
     CUDA graph and replayed (``cudagraphs``: :class:`tensordict.nn.CudaGraphModule` over
@@ -85,6 +100,8 @@ class Updater:
         weight_decay: decoupled weight decay ``>= 0`` of the actor and critic parameters
             (AdamW, Loshchilov and Hutter 2019; BRO uses it). ``0`` (default): Adam, as
             before, step for step.
+        actor_delay: calls per actor and temperature step, ``>= 1``. ``1`` (default):
+            every call steps all three groups, as before, step for step.
         compile: run the whole update through ``torch.compile`` (mode ``"default"``; the
             first update pays the compilation; docs/training.md has the measured
             speed-up). The numbers match the eager path up to floating-point
@@ -104,6 +121,7 @@ class Updater:
         alpha_lr: float = 3e-4,
         tau: float = 0.005,
         weight_decay: float = 0.0,
+        actor_delay: int = 1,
         compile: bool = False,
         cudagraphs: bool | None = None,
     ) -> None:
@@ -115,6 +133,9 @@ class Updater:
             raise ValueError(f"tau must be in (0, 1], got {tau}")
         if not weight_decay >= 0:
             raise ValueError(f"weight_decay must be >= 0, got {weight_decay}")
+        _check_delay("actor_delay", actor_delay)
+        self.actor_delay = actor_delay
+        self.critic_steps = 0  # calls so far (state_dict keeps it: a resumed run's phase)
         self.loss = loss
         groups = [
             {"params": _trainable(loss.actor_network_params), "lr": actor_lr},
@@ -138,18 +159,36 @@ class Updater:
         )
         self.optimizer = torch.optim.Adam(groups, fused=fused, capturable=cudagraphs, **decay)
         self.target_updater = SoftUpdate(loss, tau=tau) if loss.delay_qvalue else None
-        self._compiled = torch.compile(self._update) if compile else self._update
-        self._run = graph_replay(self._compiled, cudagraphs)
+        self.critic_params = groups[1]["params"]
+        variants = [self._update] + ([self._update_critics] if actor_delay > 1 else [])
+        self._compiled = [torch.compile(fn) if compile else fn for fn in variants]
+        self._capture()
+
+    def _capture(self) -> None:
+        """Fresh (eager, compiled or to-be-captured) runs of the update variants."""
+        self._runs = [graph_replay(fn, self.cudagraphs) for fn in self._compiled]
 
     def _update(self, batch: TensorDictBase) -> TensorDict:
         """The update itself: loss, backward, Adam step, target update; detached outputs."""
+        return self._apply(batch, None)
+
+    def _update_critics(self, batch: TensorDictBase) -> TensorDict:
+        """:meth:`_update` with the backward into the critics only (a delayed actor)."""
+        return self._apply(batch, self.critic_params)
+
+    def _apply(self, batch: TensorDictBase, inputs: list[Tensor] | None) -> TensorDict:
         out = self.loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
-        total_loss(out).backward()
+        total_loss(out).backward(inputs=inputs)  # None: every leaf
         self.optimizer.step()
         if self.target_updater is not None:
             _eager_target_step(self.target_updater)
         return out.detach()
+
+    def _count_step(self, delay: int) -> bool:
+        """Count this call; whether it is a ``delay``-th one (then the actor steps)."""
+        self.critic_steps += 1
+        return self.critic_steps % delay == 0
 
     def step(self, batch: TensorDictBase) -> TensorDict:
         """Apply one update on ``batch``; return the loss outputs, detached.
@@ -157,7 +196,8 @@ class Updater:
         Asynchronous on CUDA: the call returns once the work is queued, so the caller may
         step the environment on the CPU meanwhile.
         """
-        return self._run(batch)
+        update_actor = self._count_step(self.actor_delay)
+        return self._runs[0 if update_actor else 1](batch)
 
     @torch.no_grad()
     def reset_networks(
@@ -201,13 +241,18 @@ class Updater:
                 value.zero_()
 
     def state_dict(self) -> dict:
-        return {"loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict()}
+        return {"loss": self.loss.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "critic_steps": self.critic_steps}  # fmt: skip
 
     def load_state_dict(self, state: dict) -> None:
-        """Load ``state``; a captured CUDA graph is dropped (Adam's state tensors are new)."""
+        """Load ``state``; a captured CUDA graph is dropped (Adam's state tensors are new).
+
+        A state without ``critic_steps`` (saved before the counter was kept) counts from 0.
+        """
         self.loss.load_state_dict(state["loss"])
         self.optimizer.load_state_dict(state["optimizer"])
-        self._run = graph_replay(self._compiled, self.cudagraphs)
+        self.critic_steps = int(state.get("critic_steps", 0))
+        self._capture()
 
 
 class TD3Updater(Updater):
@@ -243,13 +288,11 @@ class TD3Updater(Updater):
         weight_decay: float = 0.0,
         compile: bool = False,
     ) -> None:
-        if not isinstance(policy_delay, int) or policy_delay < 1:
-            raise ValueError(f"policy_delay must be an integer >= 1, got {policy_delay!r}")
+        _check_delay("policy_delay", policy_delay)
         super().__init__(
             loss, actor_lr=actor_lr, critic_lr=critic_lr, tau=tau, weight_decay=weight_decay
         )
         self.policy_delay = policy_delay
-        self.critic_steps = 0
         self._qvalue_loss = torch.compile(loss.qvalue_loss) if compile else loss.qvalue_loss
         self._actor_loss = torch.compile(loss.actor_loss) if compile else loss.actor_loss
 
@@ -259,8 +302,7 @@ class TD3Updater(Updater):
         Returns the detached ``loss_qvalue``, ``loss_actor`` (on this batch, whether or not
         it was applied), ``q_mean`` and ``target_mean``.
         """
-        self.critic_steps += 1
-        update_actor = self.critic_steps % self.policy_delay == 0
+        update_actor = self._count_step(self.policy_delay)
         loss_qvalue, metadata = self._qvalue_loss(batch)
         batch.set(self.loss.tensor_keys.priority, metadata.pop("td_error"))
         with torch.set_grad_enabled(update_actor):
@@ -273,13 +315,6 @@ class TD3Updater(Updater):
             self.target_updater.step()
         out = {"loss_qvalue": loss_qvalue, "loss_actor": loss_actor, **metadata}
         return TensorDict(out, batch_size=[]).detach()
-
-    def state_dict(self) -> dict:
-        return {**super().state_dict(), "critic_steps": self.critic_steps}
-
-    def load_state_dict(self, state: dict) -> None:
-        super().load_state_dict(state)
-        self.critic_steps = int(state["critic_steps"])
 
 
 class VectorizedUpdater:
@@ -313,6 +348,9 @@ class VectorizedUpdater:
             raise ValueError("updaters must hold at least one Updater")
         if any(type(updater) is not Updater for updater in updaters):
             raise ValueError("VectorizedUpdater batches plain Updater s (not TD3Updater)")
+        if any(updater.actor_delay != 1 for updater in updaters):
+            raise ValueError("VectorizedUpdater steps every actor at every update "
+                             "(actor_delay=1)")  # fmt: skip
         self.losses = [updater.loss for updater in updaters]
         first = updaters[0]
         self.template = self.losses[0]  # runs each seed's loss with that seed's tensors

@@ -88,8 +88,9 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
     :class:`~tqc_rl.goals.RunningNormalizer` of the observations comes with them.
     Every size and constant comes from the config (``validate_config`` checks that they fit
     together); the others are Adam and SoftUpdate with ``optim.*`` (``optim.tf32`` sets the
-    process's CUDA matmul precision). The ``optim.reset_*`` keys are the loop's: it calls
-    ``updater.reset_networks``.
+    process's CUDA matmul precision; ``optim.actor_delay`` is tqc's and sac's
+    :class:`~tqc_rl.update.Updater` ``actor_delay``). The ``optim.reset_*`` keys are the
+    loop's: it calls ``updater.reset_networks``.
     """
     if config.algorithm not in ALGORITHMS:
         raise ValueError(
@@ -151,7 +152,7 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
     if config.algorithm == "td3":
         updater = TD3Updater(loss, policy_delay=TD3_POLICY_DELAY, **rates)
     else:
-        updater = Updater(loss, alpha_lr=optim.alpha_lr, **rates)
+        updater = Updater(loss, alpha_lr=optim.alpha_lr, actor_delay=optim.actor_delay, **rates)
     sigma = TD3_EXPLORATION_SIGMA if config.algorithm == "td3" else None
     if not nets.normalize_observations:
         return Algorithm(policy=actor, updater=updater, exploration_sigma=sigma)

@@ -120,6 +120,9 @@ class OptimConfig:
     utd: int = 1
     # AdamW's decoupled weight decay of the actor and critics (0: Adam); BRO uses it.
     weight_decay: float = 0.0
+    # Updates per actor and temperature step (DroQ's and sbx's policy_delay; 1: every
+    # update); the critics step every update (tqc_rl.update.Updater, tqc and sac only).
+    actor_delay: int = 1
     # Reinitialise the networks every reset_interval env steps (0: never): "all" their
     # layers or the "last" (output) ones, and the temperature too with reset_temperature
     # (tqc_rl.update.Updater.reset_networks; docs/sample_efficient.md).
@@ -251,6 +254,7 @@ def validate_config(config: TrainConfig) -> None:
         "loss.top_quantiles_to_drop_per_net": (config.loss.top_quantiles_to_drop_per_net or 0, 0),
         "replay.batch_size": (config.replay.batch_size, 1),
         "optim.utd": (config.optim.utd, 1),
+        "optim.actor_delay": (config.optim.actor_delay, 1),
         "her.n_sampled_goal": (config.her.n_sampled_goal, 1),
         "replay.capacity": (config.replay.capacity, config.replay.batch_size),
         "eval.interval": (config.eval.interval, 1),
@@ -374,6 +378,9 @@ def _validate_algorithm(config: TrainConfig) -> None:
             "loss.pooled=true (P) needs truncation (T), and "
             "loss.top_quantiles_to_drop_per_net is none; set loss.pooled=false"
         )
+    if config.optim.actor_delay != 1 and algorithm == "td3":
+        raise ValueError(f"optim.actor_delay={config.optim.actor_delay} applies to algorithm=tqc "
+                         "and sac; td3 delays its actor by its own fixed policy delay")  # fmt: skip
     if loss.k is not None and algorithm != "sac":
         raise ValueError(f"loss.k applies only to algorithm=sac, got loss.k={loss.k}")
     if drop is None and nets.n_critics < 2:
