@@ -5,7 +5,9 @@ Sources:
 
 * DroQ (Hiraoka et al., 2022, "Dropout Q-Functions for Doubly Efficient Reinforcement
   Learning"): critics with dropout 0.01 then LayerNorm after each hidden layer, two
-  critics, 5000 random steps, UTD 20, learning rate 3e-4, batch 256.
+  critics, 5000 random steps, UTD 20, learning rate 3e-4, batch 256; as in REDQ (Chen et
+  al., 2021), the actor and the temperature update once per env step
+  (``optim.actor_delay`` = ``optim.utd``).
 * TQC (Kuznetsov et al., 2020): 25 atoms per critic and Table 6's ``d`` per task, kept.
 
 Our choice: UTD 10 instead of DroQ's 20, so that the comparison's 3 seeds x 3 methods x
@@ -48,7 +50,7 @@ def fast_config(recipe: str, env_id: str, drop_per_net: int) -> TrainConfig:
         ),
         loss=LossConfig(top_quantiles_to_drop_per_net=drop_per_net, gamma=0.99),
         replay=ReplayConfig(capacity=FAST_STEPS, batch_size=256),
-        optim=OptimConfig(utd=FAST_UTD, compile=True),
+        optim=OptimConfig(utd=FAST_UTD, actor_delay=FAST_UTD, compile=True),
         eval=EvalConfig(interval=1000, episodes=10, final_window=5),
         checkpoint=CheckpointConfig(interval=10_000),
     )

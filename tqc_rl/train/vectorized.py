@@ -60,6 +60,7 @@ def check_vectorizable(configs: Sequence[TrainConfig]) -> None:
         "networks.critic_dropout": first.networks.critic_dropout > 0,  # random ops in vmap
         "optim.reset_interval": first.optim.reset_interval > 0,
         "optim.utd": first.optim.utd > 1,
+        "optim.actor_delay": first.optim.actor_delay > 1,
         "her.enabled": first.her.enabled,
         "networks.normalize_observations": first.networks.normalize_observations,
     }
