@@ -47,14 +47,13 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from bench import update_speed
-from bench.train_speed import LEARNING_STARTS, make_ours, make_sb3
+from bench.train_speed import LEARNING_STARTS, make_ours, make_sb3, size_overrides
 from tqc_rl.modules import QuantileCriticEnsemble
 from tqc_rl.objectives.functional import quantile_huber_loss, truncate_atoms
 from tqc_rl.update import configure_tf32
 
 SEEDS_FIGURE = (1, 4, 16)
-SMOKE_SIZES = update_speed.Sizes(n_critics=2, n_quantiles=10, critic_cells=(32, 32),
-                                 actor_cells=(32, 32), batch=32)  # fmt: skip
+SMOKE_SIZES = update_speed.SMOKE
 MATMULS = {torch.ops.aten.mm.default, torch.ops.aten.bmm.default,
            torch.ops.aten.addmm.default, torch.ops.aten.baddbmm.default}  # fmt: skip
 
@@ -179,16 +178,7 @@ def update_figures(device: torch.device, budget: Budget, name: str) -> list[dict
 def env_figures(device: torch.device, budget: Budget, name: str) -> list[dict]:
     """End-to-end env steps/s on Hopper-v5, then the S-seeds figure."""
     sizes = budget.sizes
-    overrides = [f"optim.compile={str(budget.compile).lower()}"]
-    if sizes != update_speed.PAPER:
-        overrides += [
-            f"networks.n_critics={sizes.n_critics}",
-            f"networks.n_quantiles={sizes.n_quantiles}",
-            f"networks.critic_cells={','.join(map(str, sizes.critic_cells))}",
-            f"networks.actor_cells={','.join(map(str, sizes.actor_cells))}",
-            f"replay.batch_size={sizes.batch}",
-            "replay.capacity=10000",
-        ]
+    overrides = [f"optim.compile={str(budget.compile).lower()}", *size_overrides(sizes)]
     with tempfile.TemporaryDirectory() as root:
         runners = {"tqc_rl": make_ours(str(device), root, overrides),
                    "sb3_contrib": make_sb3(str(device), sizes)}  # fmt: skip

@@ -48,6 +48,8 @@ class Sizes:
 
 
 PAPER = Sizes()
+SMOKE = Sizes(n_critics=2, n_quantiles=10, critic_cells=(32, 32), actor_cells=(32, 32), batch=32)
+"""The smallest sizes, for smoke runs and tests."""
 
 
 def random_transitions(n: int, seed: int = 0) -> dict[str, np.ndarray]:
