@@ -1,12 +1,12 @@
-"""bench.update_speed's matmul bounds count the matmuls a real update runs; bench.loop_speed
-runs."""
+"""bench.update_speed's matmul bounds count the matmuls a real update runs; bench.loop_speed,
+bench.eval_speed and bench.train_speed run."""
 
 import json
 
 import pytest
 from torch.profiler import profile
 
-from bench import eval_speed, loop_speed
+from bench import eval_speed, loop_speed, train_speed
 from bench.update_speed import (
     PAPER,
     make_all_matmuls,
@@ -58,3 +58,17 @@ def test_eval_speed_bench_times_every_contender(capsys) -> None:
     assert set(result["us_per_step"]) == {"tqc_rl", "sb3", "torchrl loop"}
     assert all(len(v) == 1 and v[0] > 0 for v in result["us_per_step"].values())
     assert result["tqc_rl_over_sb3"] > 0
+
+
+def test_train_speed_bench_splits_the_wall_time_of_both(capsys) -> None:
+    argv = ["--smoke", "--rounds", "1", "--steps", "20", "--eval-interval", "10"]
+    assert train_speed.main([*argv, "--eval-episodes", "1", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result["wall_time_shares"]) == {"tqc_rl", "sb3-contrib"}
+    for name, shares in result["wall_time_shares"].items():
+        assert list(shares) == list(train_speed.SHARES)
+        assert all(0 <= share <= 1 for share in shares.values()), (name, shares)
+        assert sum(shares.values()) == pytest.approx(1)
+        assert shares["update"] > 0 and shares["collection"] > 0 and shares["evaluation"] > 0
+        assert result["eval_env_steps_per_s"][name] > 0
+        assert result["env_steps_per_s"][name][0] > 0
