@@ -303,13 +303,13 @@ class PoisonedEnv:
 def test_non_finite_env_output_stops_before_the_buffer(
     key: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
 ) -> None:
-    monkeypatch.setattr(loop, "make_env", PoisonedEnv(key, at=150))
+    monkeypatch.setattr(loop, "make_any_env", PoisonedEnv(key, at=150))
     with pytest.raises(NonFiniteTransitionError, match=rf"non-finite {key} from Hopper-v5 at "
                        r"env step 150; stopped before storing it, .*\(env step 100\)"):  # fmt: skip
         train(tiny_config(tmp_path), run_dir=tmp_path / "run")
     state = load_checkpoint(tmp_path / "run" / CHECKPOINT_FILE)
     assert state["step"] == 100
-    monkeypatch.setattr(loop, "make_env", PoisonedEnv(key, at=150))
+    monkeypatch.setattr(loop, "make_any_env", PoisonedEnv(key, at=150))
     monkeypatch.setattr(loop, "new_run_dir", lambda config: Path(tmp_path / "cli"))
     assert main(["train", "quick", *TINY, f"logging.root={tmp_path}"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
@@ -320,7 +320,7 @@ def test_non_finite_env_output_can_reset_the_episode(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     poisoned = PoisonedEnv("reward", at=150)
-    monkeypatch.setattr(loop, "make_env", poisoned)
+    monkeypatch.setattr(loop, "make_any_env", poisoned)
     result = train(tiny_config(tmp_path, "env.non_finite=reset"), run_dir=tmp_path / "run")
     assert result.status == "completed" and result.step == 300
     assert poisoned.poison.calls == 301  # the poisoned step is not counted

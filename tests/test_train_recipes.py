@@ -49,9 +49,10 @@ def test_recipe_smoke_run(name: str, smoke_runs: dict[str, Path]) -> None:
     assert summary["config"]["networks"]["n_critics"] == recipe_config.networks.n_critics
     assert load_checkpoint(run_dir / CHECKPOINT_FILE)["step"] == 100
     scalars = run_dir / "metrics" / "scalars"
-    for metric in ("train/loss_qvalue", "train/alpha", "train/dropped_atoms_sorted/0",
+    for metric in ("train/loss_qvalue", "train/alpha", "train/dropped_atoms_sorted",
                    "eval/return_mean", "time/updates_per_s"):  # fmt: skip
-        lines = (scalars / f"{metric}.csv").read_text().splitlines()
+        path = scalars / f"{metric}.csv"  # one critic: one value; N critics: one file each
+        lines = (path if path.exists() else scalars / metric / "0.csv").read_text().splitlines()
         assert lines and all(len(line.split(",")) == 2 for line in lines)
 
 

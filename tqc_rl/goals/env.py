@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import io
+import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -161,6 +162,8 @@ def _make_registered_env(env_id: str, seed: int, **gym_kwargs: Any) -> Transform
     does not know ``env_id``."""
     if env_id not in gymnasium.registry:
         register_goal_envs()
+    elif "gymnasium_robotics" in sys.modules:  # registered elsewhere, maybe not patched
+        patch_fetch_joint_types()
     return make_env(env_id, seed, **gym_kwargs)
 
 
