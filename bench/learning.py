@@ -34,7 +34,10 @@ learning_starts``" and "train once ``num_timesteps > learning_starts``"; :class:
 splits it so that both libraries take exactly ``random_steps`` random actions and make
 their ``k``-th update from the same ``max(random_steps, 256) + k - 1`` stored transitions.
 sb3's evaluation and checkpoints happen between ``learn`` calls. ``tqc_rl_bf16`` is tqc_rl
-with ``networks.critic_hidden_dtype=bfloat16``.
+with ``networks.critic_hidden_dtype=bfloat16``, ``tqc_rl_e4`` tqc_rl with four envs per
+agent (``env.num_envs=4``: four env steps and four updates per iteration, the same
+updates per env step; ``--eval-interval``, ``--checkpoint-interval`` and ``--steps``
+multiples of 4).
 
 Remaining differences:
 
@@ -100,7 +103,13 @@ from tqc_rl.train.plotting import read_evaluations
 from tqc_rl.train.recipes import get_recipe
 from tqc_rl.train.rundir import CHECKPOINT_FILE, EVALUATIONS_FILE, METRICS_DIR, SUMMARY_FILE
 
-LIBS = ("tqc_rl", "sb3", "tqc_rl_bf16")
+# the tqc_rl variants: lib -> its overrides on top of the comparison's settings
+TQC_RL_VARIANTS = {
+    "tqc_rl": [],
+    "tqc_rl_bf16": ["networks.critic_hidden_dtype=bfloat16"],
+    "tqc_rl_e4": ["env.num_envs=4"],
+}
+LIBS = ("tqc_rl", "sb3", "tqc_rl_bf16", "tqc_rl_e4")
 # Table 6: env id -> (tqc_rl recipe, dropped atoms per critic d)
 TASKS = {
     config.env.id: (name, config.loss.top_quantiles_to_drop_per_net)
@@ -301,9 +310,8 @@ def tqc_rl_config(lib: str, task: str, seed: int, settings: Settings) -> Any:
         f"eval.final_window={settings.final_window}",
         f"checkpoint.interval={settings.checkpoint_interval}",
         "logging.progress_bar=false",
+        *TQC_RL_VARIANTS[lib],
     ]
-    if lib == "tqc_rl_bf16":
-        overrides.append("networks.critic_hidden_dtype=bfloat16")
     return apply_overrides(get_recipe(TASKS[task][0]).build()[0], overrides)
 
 

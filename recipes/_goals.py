@@ -10,7 +10,8 @@ temperature learned from 1.0 towards ``-dim(A)``):
   ``normalize: True``, HER ``future`` with ``n_sampled_goal`` 4;
 * Push (the ``her-defaults`` entry, ``FetchPush-v1`` and ``PandaPush-v1``): 1e6 steps,
   ``[512, 512, 512]`` networks, two critics, batch 2048, gamma 0.95, learning rate 1e-3,
-  ``tau`` 0.05, HER ``future`` with ``n_sampled_goal`` 4, no normalisation.
+  ``tau`` 0.05, HER ``future`` with ``n_sampled_goal`` 4, no normalisation;
+* the mazes (:func:`maze_config`, no zoo entry): ours, described there.
 
 sb3's ``learning_starts`` is both its random steps and the step its updates start from:
 ``random_steps`` here (the updates start at ``max(random_steps, batch_size)``). sb3's one
@@ -20,6 +21,8 @@ discounted-return standard deviation; tqc_rl normalises observations only.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 from tqc_rl.train.config import (
     CheckpointConfig,
@@ -38,20 +41,22 @@ ZOO_LEARNING_RATE = 1e-3
 ZOO_GAMMA = 0.95
 
 
+# The zoo's Reach entries (PandaReach-v1, FetchReach-v1) as goal_config's arguments.
+REACH_SETTINGS: dict[str, Any] = {
+    "total_steps": 20_000,
+    "cells": (64, 64),
+    "n_critics": 1,
+    "batch_size": 256,
+    "random_steps": 1000,
+    "tau": 0.005,
+    "normalize": True,
+    "eval_interval": 1000,
+}
+
+
 def reach_config(name: str, env_id: str) -> TrainConfig:
     """The zoo's Reach settings (20 000 steps) for ``env_id``."""
-    return goal_config(
-        name,
-        env_id,
-        total_steps=20_000,
-        cells=(64, 64),
-        n_critics=1,
-        batch_size=256,
-        random_steps=1000,
-        tau=0.005,
-        normalize=True,
-        eval_interval=1000,
-    )
+    return goal_config(name, env_id, **REACH_SETTINGS)
 
 
 def push_config(name: str, env_id: str) -> TrainConfig:
@@ -68,6 +73,15 @@ def push_config(name: str, env_id: str) -> TrainConfig:
         normalize=False,
         eval_interval=10_000,
     )
+
+
+def maze_config(name: str, env_id: str) -> TrainConfig:
+    """Our settings for the sparse-reward mazes (no zoo entry): the Reach settings with two
+    256x256 critics, gamma 0.99 for the longer episodes (300 steps in the U-maze), no
+    observation normalisation, 100 000 steps, an evaluation every 5000."""
+    maze = {"total_steps": 100_000, "cells": (256, 256), "n_critics": 2, "normalize": False,
+            "eval_interval": 5000, "gamma": 0.99}  # fmt: skip
+    return goal_config(name, env_id, **{**REACH_SETTINGS, **maze})
 
 
 def goal_config(

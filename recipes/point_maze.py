@@ -1,11 +1,10 @@
 """TQC + HER on PointMaze_UMaze-v3 (gymnasium-robotics, sparse reward): settings of ours.
 
-rl-baselines3-zoo has no TQC entry for the point mazes; these are the Reach settings of
-recipes/_goals.py with the mazes' longer horizon in mind: gamma 0.99 (300-step episodes),
-two critics of 256x256, batch 256, no observation normalisation, 100 000 steps.
+rl-baselines3-zoo has no TQC entry for the point mazes: ``maze_config`` in
+recipes/_goals.py holds ours (two 256x256 critics, gamma 0.99, 100 000 steps).
 """
 
-from tqc_rl.recipes._goals import goal_config
+from tqc_rl.recipes._goals import maze_config
 from tqc_rl.recipes._paper import run_recipe
 
 from tqc_rl.train.config import TrainConfig
@@ -14,21 +13,7 @@ REPRODUCES = "TQC + HER: PointMaze_UMaze-v3 (gymnasium-robotics, sparse), 100k s
 
 
 def build() -> list[TrainConfig]:
-    return [
-        goal_config(
-            "point_maze",
-            "PointMaze_UMaze-v3",
-            total_steps=100_000,
-            cells=(256, 256),
-            n_critics=2,
-            batch_size=256,
-            random_steps=1000,
-            tau=0.005,
-            normalize=False,
-            eval_interval=5000,
-            gamma=0.99,
-        )
-    ]
+    return [maze_config("point_maze", "PointMaze_UMaze-v3")]
 
 
 # python recipes/point_maze.py [key=value ...] is tqc-rl train point_maze [...]

@@ -121,6 +121,8 @@ def test_both_libraries_get_the_same_settings():
     assert (config.networks.n_critics, config.networks.n_quantiles) == (3, 25)
     assert config.learning_starts == settings.learning_starts == 10_000
     assert config.replay.capacity == 20_000 and config.eval.final_window == 5
+    four_envs = tqc_rl_config("tqc_rl_e4", "Walker2d-v5", 4, settings)
+    assert four_envs.env.num_envs == 4 and four_envs.networks.critic_hidden_dtype == "float32"
 
     import gymnasium
 

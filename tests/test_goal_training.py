@@ -5,9 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import pytest
 import torch
+from helpers import tiny_run
 from tensordict import TensorDict
 from test_train_resume import compare_with_straight
 
@@ -15,6 +17,7 @@ from tqc_rl.cli import main
 from tqc_rl.train import resume, train
 from tqc_rl.train.checkpoint import load_checkpoint
 from tqc_rl.train.config import apply_overrides
+from tqc_rl.train.loop import Trainer
 from tqc_rl.train.plotting import read_evaluations
 from tqc_rl.train.recipes import get_recipe
 from tqc_rl.train.rundir import CHECKPOINT_FILE, load_agent
@@ -22,19 +25,21 @@ from tqc_rl.train.rundir import CHECKPOINT_FILE, load_agent
 pytest.importorskip("panda_gym")
 
 TOTAL = 300
-TINY = [
-    "total_steps=300",
-    "random_steps=50",
-    "replay.batch_size=32",
-    "replay.capacity=1000",
-    "eval.interval=100",
-    "eval.episodes=2",
-    "logging.interval=50",
-    "checkpoint.interval=100",
-    "logging.progress_bar=false",
-    "optim.compile=false",
-    "seed=5",
-]
+# The recipe's 64x64 networks, a batch of 32, three evaluations and checkpoints.
+TINY = tiny_run(
+    {
+        "total_steps": TOTAL,
+        "random_steps": 50,
+        "replay.batch_size": 32,
+        "replay.capacity": 1000,
+        "eval.interval": 100,
+        "eval.episodes": 2,
+        "checkpoint.interval": 100,
+        "logging.interval": 50,
+        "seed": 5,
+    },
+    drop=("networks.actor_cells", "networks.critic_cells"),
+)
 
 
 def reach_config(root: Path, *extra: str):
@@ -80,17 +85,43 @@ def test_her_resume_is_bitwise_identical(straight_her_run: Path, tmp_path: Path)
     compare_with_straight(straight_her_run, tmp_path / "run", TOTAL)
 
 
-def test_her_changes_the_batches(tmp_path: Path) -> None:
-    """HER off, the same run learns other critics (the batches are not relabelled)."""
-    with_her = train(reach_config(tmp_path / "a", "total_steps=100"), run_dir=tmp_path / "a")
-    without = train(
-        reach_config(tmp_path / "b", "total_steps=100", "her.enabled=false"),
-        run_dir=tmp_path / "b",
-    )
-    a = load_checkpoint(with_her.run_dir / CHECKPOINT_FILE)["algorithm"]["loss"]
-    b = load_checkpoint(without.run_dir / CHECKPOINT_FILE)["algorithm"]["loss"]
-    critic_keys = [key for key in a if key.startswith("qvalue_network_params")]
-    assert any(not torch.equal(a[key], b[key]) for key in critic_keys)
+@pytest.mark.parametrize("her, envs", [(True, 1), (False, 1), (True, 2)])
+def test_the_update_batches_are_relabelled(her: bool, envs: int, tmp_path: Path) -> None:
+    """With HER on, about 80% of an update batch gets a goal achieved later in its episode
+    (of its env, with ``env.num_envs`` = 2) and the reward the env's ``compute_reward``
+    gives for it; with HER off, none."""
+    overrides = ["total_steps=200", "networks.normalize_observations=false"]
+    config = reach_config(tmp_path, *overrides, f"her.enabled={str(her).lower()}",
+                          f"env.num_envs={envs}")  # fmt: skip
+    trainer = Trainer(config, run_dir=tmp_path / "run")
+    try:
+        trainer.run()
+        batch = torch.cat([trainer.sample_update_batch() for _ in range(64)])
+        stored = trainer.buffer.storage._storage
+    finally:
+        trainer.close()
+    index = batch["index"]
+    goal_dim = 3
+    goal = batch["observation"][:, -goal_dim:]
+    assert torch.equal(goal, batch["next", "observation"][:, -goal_dim:])
+    relabelled = (goal != stored["observation"][index, -goal_dim:]).any(-1)
+    if not her:
+        assert not relabelled.any()
+        assert torch.equal(batch["next", "reward"], stored["next", "reward"][index])
+        return
+    assert 0.7 < relabelled.float().mean() < 0.9  # her_ratio 0.8, 2048 draws
+    achieved = stored["next", "achieved_goal"]
+    slots = torch.arange(len(achieved))
+    episode = torch.zeros(len(achieved), dtype=torch.long)  # one id per env's episode
+    for lane in range(envs):
+        episode[lane::envs] = torch.cumsum(stored["step_count"][lane::envs].reshape(-1) == 0, 0)
+    for i in relabelled.nonzero().reshape(-1).tolist():
+        same = (achieved == goal[i]).all(-1) & (slots % envs == index[i] % envs)
+        sources = same.nonzero().reshape(-1)
+        assert any(episode[s] == episode[index[i]] and s >= index[i] for s in sources)
+    env = gymnasium.make("PandaReach-v3").unwrapped  # compute_reward is stateless
+    expected = env.compute_reward(batch["next", "achieved_goal"].numpy(), goal.numpy(), {})
+    assert torch.allclose(batch["next", "reward"].reshape(-1), torch.as_tensor(expected).float())
 
 
 @pytest.mark.parametrize(

@@ -15,6 +15,7 @@ from tqc_rl.goals import (
     episode_success,
     success_rate,
 )
+from tqc_rl.goals.her import goal_sources
 
 GOAL = 2  # goal size of the hand-made episodes
 DESIRED = [50.0, 50.0]  # their desired goal
@@ -141,6 +142,36 @@ def test_strategies_match_reference(strategy, wrapped):
         assert torch.equal(out["next", "observation"][row, -GOAL:], goal_value)
         expected = reward_fn(torch.tensor(achieved(write)), goal_value)
         assert torch.equal(out["next", "reward"][row], expected)
+
+
+def lane_step_counts(lengths: list[int], capacity: int) -> tuple[torch.Tensor, int]:
+    """The ``step_count`` ``[capacity]`` storage of one env writing consecutive episodes of
+    ``lengths`` (slot ``w % capacity`` holds write ``w``), and its write count."""
+    steps = [step for length in lengths for step in range(length)]
+    storage = torch.zeros(capacity, dtype=torch.long)
+    for write, step in enumerate(steps):
+        storage[write % capacity] = step
+    return storage, len(steps)
+
+
+@pytest.mark.parametrize("strategy", ["future", "final", "episode"])
+@pytest.mark.parametrize("capacity", [8, 32])  # 8: every lane wraps
+def test_interleaved_envs_find_the_goals_of_each_env_alone(strategy, capacity):
+    """Two envs' transitions interleaved (env.num_envs = 2: env j's write w in slot
+    2 (w % C) + j) give, slot for slot, the goals each env's own storage gives."""
+    lanes = [lane_step_counts([3, 5, 4], capacity), lane_step_counts([6, 1, 2, 3], capacity)]
+    writes = lanes[0][1]
+    assert lanes[1][1] == writes  # both envs step together
+    interleaved = torch.stack([lanes[0][0], lanes[1][0]], dim=1).reshape(-1)
+    uniform = torch.rand(2 * capacity, generator=torch.Generator().manual_seed(1))
+    horizon = 6
+    index = torch.arange(2 * capacity)
+    together = goal_sources(interleaved, index, torch.tensor(2 * writes), uniform,
+                            2 * capacity, horizon, strategy, stride=2)  # fmt: skip
+    for lane, (step_count, _) in enumerate(lanes):
+        alone = goal_sources(step_count, torch.arange(capacity), torch.tensor(writes),
+                             uniform[lane::2], capacity, horizon, strategy)  # fmt: skip
+        assert torch.equal(together[lane::2], 2 * alone + lane), lane
 
 
 @pytest.mark.parametrize("strategy", ["future", "final", "episode"])

@@ -14,7 +14,7 @@ from tqc_rl.modules import make_actor, make_deterministic_actor
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.config import TrainConfig, apply_overrides
 from tqc_rl.train.env import make_env
-from tqc_rl.train.evaluate import evaluate_policy
+from tqc_rl.train.evaluate import evaluate
 from tqc_rl.train.loop import Trainer
 from tqc_rl.train.recipes import get_recipe
 
@@ -113,7 +113,7 @@ def test_a_seeds_draws_do_not_depend_on_the_global_generators(tmp_path: Path) ->
 
 @pytest.mark.parametrize("make", [make_actor, make_deterministic_actor])
 def test_evaluation_returns_those_of_a_deterministic_rollout(make) -> None:
-    """evaluate_policy's lean loop against TorchRL's ``env.rollout`` of the same policy."""
+    """evaluate's lean loop against TorchRL's ``env.rollout`` of the same policy."""
     torch.manual_seed(0)
     spec = make_env("Hopper-v5", seed=0).action_spec
     actor = make(11, spec, num_cells=(16, 16))
@@ -122,7 +122,7 @@ def test_evaluation_returns_those_of_a_deterministic_rollout(make) -> None:
         rollouts = [
             reference_env.rollout(10**9, policy=actor, break_when_any_done=True) for _ in range(3)
         ]
-    returns = evaluate_policy(make_env("Hopper-v5", seed=7), actor, 3, torch.device("cpu"))
+    returns = evaluate(make_env("Hopper-v5", seed=7), actor, 3, torch.device("cpu")).returns
     assert torch.equal(returns, torch.stack([r["next", "reward"].sum() for r in rollouts]))
     assert len(set(returns.tolist())) == 3  # three episodes from three different resets
 

@@ -99,8 +99,8 @@ def stored_replay(run_dir: Path) -> TensorDictReplayBuffer:
 
 
 # What a checkpoint holds besides its config and step, each compared by the resume tests.
-CHECKPOINT_PARTS = ("algorithm", "generator", "replay_buffer", "env", "eval_env_rng",
-                    "normalizer", "rng", "evaluations")  # fmt: skip
+CHECKPOINT_PARTS = ("algorithm", "generator", "replay_buffer", "env", "other_envs",
+                    "eval_env_rng", "normalizer", "rng", "evaluations")  # fmt: skip
 
 
 def compare_with_straight(straight: Path, other: Path, total: int = TOTAL) -> None:

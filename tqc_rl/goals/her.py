@@ -23,6 +23,10 @@ window of ``max_episode_steps`` slots. So relabelling is fixed-size gathers, no
 ``nonzero``, no host sync, and reads nothing but the storage and the write count: a
 resumed run relabels exactly as the original. Only slots not overwritten yet count (the
 storage wraps). Every random number comes from the ``generator`` passed.
+
+With ``num_envs`` = E envs collecting side by side (``env.num_envs``), each iteration
+writes one transition of every env in env order, so env ``i``'s transitions are the slots
+``i, i + E, i + 2E, ...`` (the capacity a multiple of E): the search steps E slots at a time.
 """
 
 from __future__ import annotations
@@ -71,6 +75,8 @@ class HindsightRelabeller:
         compile: find the goals' slots (:func:`goal_sources`, the episode-bound search)
             through ``torch.compile``: the same numbers, one fused kernel instead of a few
             dozen small ones.
+        num_envs: E, the envs whose transitions the buffer interleaves (see the module
+            docstring; the buffer's capacity must be a multiple of it).
     """
 
     reward_fn: RewardFn
@@ -80,13 +86,14 @@ class HindsightRelabeller:
     n_sampled_goal: int = 4
     terminated_fn: TerminatedFn | None = None
     compile: bool = False
+    num_envs: int = 1
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
             raise ValueError(
                 f"strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}"
             )
-        for name in ("n_sampled_goal", "goal_dim", "max_episode_steps"):
+        for name in ("n_sampled_goal", "goal_dim", "max_episode_steps", "num_envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
@@ -97,6 +104,7 @@ class HindsightRelabeller:
         strategy: str = "future",
         n_sampled_goal: int = 4,
         compile: bool = False,
+        num_envs: int = 1,
     ) -> HindsightRelabeller:
         """The relabeller of a goal env (:func:`~tqc_rl.goals.env.make_goal_env`): its
         reward, goal size, time limit and termination on success.
@@ -116,6 +124,7 @@ class HindsightRelabeller:
             n_sampled_goal=n_sampled_goal,
             terminated_fn=goal_terminated_fn(env),
             compile=compile,
+            num_envs=num_envs,
         )
 
     @property
@@ -144,10 +153,16 @@ class HindsightRelabeller:
         draws = torch.rand(2, size, generator=generator, device=generator.device).to(device)
         relabel = draws[0] < self.her_ratio
         step_count = data.get("step_count").reshape(capacity)
-        horizon = min(self.max_episode_steps, capacity - 1)
+        if capacity % self.num_envs:
+            raise ValueError(
+                f"the buffer's capacity must be a multiple of num_envs ({self.num_envs}), "
+                f"got {capacity}"
+            )
+        horizon = min(self.max_episode_steps, capacity // self.num_envs - 1)
         sources = _compiled_goal_sources if self.compile else goal_sources
         writes = torch.tensor(writes, device=device)
-        source = sources(step_count, index, writes, draws[1], capacity, horizon, self.strategy)
+        source = sources(step_count, index, writes, draws[1], capacity, horizon, self.strategy,
+                         self.num_envs)  # fmt: skip
         goal = data.get(("next", "achieved_goal"))[source].to(batch.device)
         achieved = batch.get(("next", "achieved_goal"))
         mask = relabel.to(batch.device).unsqueeze(-1)
@@ -176,6 +191,7 @@ def goal_sources(
     capacity: int,
     horizon: int,
     strategy: str,
+    stride: int = 1,
 ) -> Tensor:
     """The slots ``[B]`` whose ``("next", "achieved_goal")`` are the goals of the
     transitions at ``index`` ``[B]``, drawn by ``strategy`` with ``uniform`` ``[B]`` in
@@ -183,9 +199,10 @@ def goal_sources(
 
     ``step_count`` ``[capacity]`` is the storage's, ``writes`` the buffer's write count (a
     0-d tensor, so that a compiled version does not specialise on it), ``horizon`` the
-    longest episode that is looked for (``< capacity``).
+    longest episode that is looked for (``< capacity / stride``), ``stride`` the slots
+    between two transitions of one env (``num_envs``).
     """
-    steps = torch.arange(1, horizon + 1, device=index.device)
+    steps = torch.arange(1, horizon + 1, device=index.device) * stride
     # writes from each sampled slot's last write on (itself included), in [1, capacity]
     remaining = writes % capacity - index
     remaining = torch.where(remaining > 0, remaining, remaining + capacity)
@@ -199,10 +216,11 @@ def goal_sources(
     elif strategy == "future":
         offset = (uniform * n_future).long().clamp_max(n_future - 1)
     else:  # episode: the earlier transitions of the episode that are not overwritten
-        n_past = torch.minimum(step_count.take(index), writes.clamp_max(capacity) - remaining)
+        earlier = (writes.clamp_max(capacity) - remaining) // stride
+        n_past = torch.minimum(step_count.take(index), earlier)
         total = n_past + n_future
         offset = (uniform * total).long().clamp_max(total - 1) - n_past
-    return _wrap(index + offset, capacity)
+    return _wrap(index + offset * stride, capacity)
 
 
 _compiled_goal_sources = torch.compile(goal_sources, dynamic=False)

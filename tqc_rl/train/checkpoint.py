@@ -256,16 +256,17 @@ class RunParts:
     ``updater`` has ``state_dict`` and ``load_state_dict`` (networks, optimizers, step
     counters); ``generator`` draws the loop's random numbers; ``replay`` saves ``buffer``
     (shard files it writes as a side effect: commit them after the checkpoint is written);
-    ``env``'s ``state_dict`` carries its episode (:class:`~tqc_rl.train.env.EpisodeReplay`),
-    which its next reset replays; ``normalizer`` holds the observation statistics
-    (``None`` without ``networks.normalize_observations``).
+    each of ``envs``' ``state_dict`` carries its episode
+    (:class:`~tqc_rl.train.env.EpisodeReplay`), which its next reset replays;
+    ``normalizer`` holds the observation statistics (``None`` without
+    ``networks.normalize_observations``).
     """
 
     updater: Any
     generator: torch.Generator
     replay: ReplayCheckpointer
     buffer: ReplayBuffer
-    env: TransformedEnv
+    envs: Sequence[TransformedEnv]
     eval_env: TransformedEnv
     record: RunRecord
     normalizer: torch.nn.Module | None = None
@@ -279,7 +280,8 @@ def run_state(step: int, parts: RunParts) -> dict[str, Any]:
         "algorithm": parts.updater.state_dict(),
         "generator": parts.generator.get_state(),
         "replay_buffer": parts.replay.state_dict(parts.buffer),
-        "env": parts.env.state_dict(),
+        "env": parts.envs[0].state_dict(),
+        "other_envs": [env.state_dict() for env in parts.envs[1:]],  # env.num_envs > 1
         "eval_env_rng": gym_rng_state(parts.eval_env),
         "normalizer": None if parts.normalizer is None else parts.normalizer.state_dict(),
         "rng": rng_state(),
@@ -293,7 +295,9 @@ def load_run_state(state: dict[str, Any], parts: RunParts) -> int:
     parts.generator.set_state(state["generator"])
     parts.replay.load_state_dict(parts.buffer, state["replay_buffer"])
     parts.buffer.set_rng(parts.generator)  # the buffer's load installed a copy of it
-    parts.env.load_state_dict(state["env"])
+    for env, env_state in zip(parts.envs, [state["env"], *state.get("other_envs", [])],
+                              strict=True):  # fmt: skip
+        env.load_state_dict(env_state)
     set_gym_rng_state(parts.eval_env, state["eval_env_rng"])
     if parts.normalizer is not None:
         parts.normalizer.load_state_dict(state["normalizer"])

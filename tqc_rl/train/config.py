@@ -27,10 +27,16 @@ class EnvConfig:
     ``non_finite`` is what a NaN or infinite observation or reward from a step does (an
     unstable simulator): ``stop`` the run, or ``reset`` the episode, dropping that
     transition and counting it (``train/non_finite_resets``).
+
+    ``num_envs`` envs of the id collect for the one agent (sb3's ``n_envs``): each
+    iteration the actor acts for all of them in one forward and each takes a step, so an
+    iteration is ``num_envs`` env steps (and ``num_envs * optim.utd`` updates). Env ``i``
+    is seeded :func:`~tqc_rl.train.env.env_seed` ``(seed, i)`` (``seed`` itself for the first).
     """
 
     id: str = "Hopper-v5"
     non_finite: str = "stop"
+    num_envs: int = 1
 
 
 @dataclass
@@ -263,6 +269,7 @@ def validate_config(config: TrainConfig) -> None:
         "logging.interval": (config.logging.interval, 1),
         "checkpoint.interval": (config.checkpoint.interval, 1),
         "optim.reset_interval": (config.optim.reset_interval, 0),
+        "env.num_envs": (config.env.num_envs, 1),
     }
     for key, (value, minimum) in at_least.items():
         if value < minimum:
@@ -327,7 +334,29 @@ def validate_config(config: TrainConfig) -> None:
             f"optim.reset_layers must be one of {', '.join(RESET_LAYERS)}, "
             f"got {config.optim.reset_layers!r}"
         )
+    _validate_env_batch(config)
     _validate_algorithm(config)
+
+
+def _validate_env_batch(config: TrainConfig) -> None:
+    """With ``env.num_envs`` = E > 1 an iteration is E env steps: the step counts the loop
+    acts on must be multiples of E, and HER needs a replay capacity that keeps each env's
+    transitions E slots apart."""
+    envs = config.env.num_envs
+    if envs == 1:
+        return
+    multiples = {
+        "total_steps": config.total_steps,
+        "eval.interval": config.eval.interval,
+        "logging.interval": config.logging.interval,
+        "checkpoint.interval": config.checkpoint.interval,
+        "optim.reset_interval": config.optim.reset_interval,
+    }
+    if config.her.enabled:
+        multiples["replay.capacity"] = config.replay.capacity
+    for key, value in multiples.items():
+        if value % envs:
+            raise ValueError(f"{key} must be a multiple of env.num_envs ({envs}), got {value}")
 
 
 def _validate_network_options(config: TrainConfig) -> None:

@@ -136,6 +136,16 @@ def make_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
     return env
 
 
+def env_seed(seed: int, index: int) -> int:
+    """The seed of a run's training env ``index`` (``env.num_envs``): ``seed`` for the first,
+    then numbers drawn from NumPy's ``SeedSequence([seed, index])``, so that the envs of
+    one run and those of the runs of nearby seeds do not share streams (``seed + index``
+    would give seed 0's second env seed 1's first)."""
+    if index == 0:
+        return seed
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
 def gym_rng_state(env: TransformedEnv) -> dict:
     """State of the Gymnasium environment's ``np_random`` (draws the reset noise)."""
     return env.base_env._env.unwrapped.np_random.bit_generator.state

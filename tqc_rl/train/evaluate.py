@@ -83,14 +83,6 @@ def evaluate(
     return Evaluation(torch.stack(returns), torch.stack(success) if success else None)
 
 
-def evaluate_policy(
-    env: EnvBase, policy: TensorDictModuleBase, episodes: int, device: torch.device
-) -> torch.Tensor:
-    """Undiscounted returns ``[episodes]`` of ``policy``'s deterministic action
-    (:func:`evaluate`'s ``returns``)."""
-    return evaluate(env, policy, episodes, device).returns
-
-
 def _deterministic_action(policy: TensorDictModuleBase) -> Action:
     """``observation -> action`` of ``policy`` under ``ExplorationType.DETERMINISTIC``."""
     if isinstance(policy, ProbabilisticTensorDictSequential):

@@ -1,9 +1,9 @@
-"""The training loop: one env step and ``optim.utd`` gradient updates per iteration.
+"""The training loop: one step of each env and ``optim.utd`` gradient updates per env step.
 
 :meth:`Trainer.iterate` is one iteration, top to bottom: sample the updates' batches (from
-the transitions stored so far), act, start the updates, step the env, store the
-transition, reset the networks when due, then log, evaluate and checkpoint at their
-intervals. The update is started
+the transitions stored so far), act, start the updates, step the envs (``env.num_envs``,
+one by default), store the transitions, reset the networks when due, then log, evaluate
+and checkpoint at their intervals. The update is started
 before the env step, so on CUDA, where it runs asynchronously, the CPU env step overlaps
 it: an iteration costs about ``max(env step, update)``.
 
@@ -29,6 +29,7 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import EnvBase
 from tqdm import tqdm
 
 from tqc_rl.goals.env import make_any_env
@@ -46,7 +47,7 @@ from tqc_rl.train.config import (
     TrainConfig,
     validate_config,
 )
-from tqc_rl.train.env import TRANSITION_KEYS, EpisodeReplay
+from tqc_rl.train.env import TRANSITION_KEYS, EpisodeReplay, env_seed
 from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, evaluate
 from tqc_rl.train.records import RunRecord
 from tqc_rl.train.replay_store import ReplayShards
@@ -181,7 +182,9 @@ class Trainer:
         if config.num_threads:
             torch.set_num_threads(config.num_threads)
         seed_everything(config.seed)
-        self.env = make_any_env(config.env.id, seed=config.seed)
+        self.envs = [make_any_env(config.env.id, seed=env_seed(config.seed, i))
+                     for i in range(config.env.num_envs)]  # fmt: skip
+        self.env = self.envs[0]  # the first (the specs, the relabeller's reward)
         self.eval_env = make_any_env(config.env.id, seed=config.seed + EVAL_SEED_OFFSET)
         specs = EnvSpecs(
             observation_dim=self.env.observation_spec["observation"].shape[-1],
@@ -191,7 +194,11 @@ class Trainer:
         her = config.her
         self.relabeller = (
             HindsightRelabeller.for_env(
-                self.env, her.strategy, her.n_sampled_goal, compile=config.optim.compile
+                self.env,
+                her.strategy,
+                her.n_sampled_goal,
+                compile=config.optim.compile,
+                num_envs=config.env.num_envs,
             )
             if her.enabled
             else None
@@ -206,8 +213,9 @@ class Trainer:
             batch_size=config.replay.batch_size,
             generator=self.generator,
         )
-        self.env.append_transform(EpisodeReplay())
-        self.state = self.env.reset()  # the env's current tensordict (CPU)
+        for env in self.envs:
+            env.append_transform(EpisodeReplay())
+        self.state = self.reset_envs()
         self.step = 0
         self.checkpoint_step: int | None = None
         self._stop_signal: int | None = None
@@ -230,17 +238,27 @@ class Trainer:
 
     @property
     def updates(self) -> int:
-        """Gradient updates applied so far."""
-        return max(0, self.step - self.config.learning_starts) * self.config.optim.utd
+        """Gradient updates applied so far: ``optim.utd`` per env step from the first
+        iteration that starts at or after ``learning_starts``."""
+        envs = len(self.envs)
+        first = -(-self.config.learning_starts // envs) * envs
+        return max(0, self.step - first) * self.config.optim.utd
+
+    def reset_envs(self) -> TensorDictBase:
+        """Reset every training env; their current tensordict (CPU), ``[]`` for one env,
+        ``[E]`` for ``env.num_envs`` = E > 1."""
+        if len(self.envs) == 1:
+            return self.env.reset()
+        return torch.stack([env.reset() for env in self.envs])
 
     # ------------------------------------------------------------------ the loop
     def iterate(self) -> None:
-        """One iteration: one env step, ``optim.utd`` gradient updates (once
-        ``learning_starts`` transitions are stored), each on its own batch, a reset of the
-        networks every ``optim.reset_interval`` env steps, then the logs, evaluations and
-        checkpoints that are due."""
-        utd = self.config.optim.utd if self.updating else 0
-        batches = [self.sample_update_batch() for _ in range(utd)]
+        """One iteration: one step of each of the E envs, ``E * optim.utd`` gradient updates
+        (once ``learning_starts`` transitions are stored), each on its own batch, a reset of
+        the networks every ``optim.reset_interval`` env steps, then the logs, evaluations
+        and checkpoints that are due."""
+        updates = self.config.optim.utd * len(self.envs) if self.updating else 0
+        batches = [self.sample_update_batch() for _ in range(updates)]
         state = self.act(self.state)
         # Started before the env step: on CUDA the updates run while the CPU steps the env.
         outputs = [self.algorithm.updater.step(batch) for batch in batches]
@@ -326,38 +344,53 @@ class Trainer:
         return torch.randn(shape, device=self.device, generator=self.generator)
 
     def act(self, state: TensorDictBase) -> TensorDictBase:
-        """``state`` (CPU) with its ``action``, drawn from the run's generator: uniform in
-        ``[-1, 1]`` for the first ``random_steps`` env steps, then the policy's exploratory
-        action (:meth:`~tqc_rl.train.algorithms.Algorithm.exploratory_action`)."""
+        """``state`` ``[]`` or ``[E]`` (CPU) with its ``action``, drawn from the run's
+        generator: uniform in ``[-1, 1]`` for the first ``random_steps`` env steps, then
+        the policy's exploratory action
+        (:meth:`~tqc_rl.train.algorithms.Algorithm.exploratory_action`, one forward)."""
         if self.step < self.config.random_steps:
-            shape = self.env.action_spec.shape
+            shape = (*state.batch_size, *self.env.action_spec.shape)
             action = torch.rand(shape, device=self.device, generator=self.generator) * 2 - 1
         else:
             observation = state.select(*self.algorithm.policy.in_keys).to(self.device)
+            noise = self._normal(state.batch_size)
             with torch.no_grad():
-                action = self.algorithm.exploratory_action(observation, self._normal(()))
+                action = self.algorithm.exploratory_action(observation, noise)
         return state.set("action", action.cpu())  # the one host sync of an iteration
 
     def step_env(self, state: TensorDictBase) -> TensorDictBase:
-        """Step the env with ``state``'s action; the transition ``[]`` (CPU).
+        """Step each env with its row of ``state``'s action; the transitions, ``[]`` or
+        ``[E]`` as ``state`` (CPU), in env order.
 
-        The env is reset at an episode's end. A non-finite step is not returned
-        (:meth:`_is_finite`): with ``env.non_finite="reset"`` the episode restarts and the
-        policy acts again from its first state.
+        An env is reset at its episode's end. A non-finite step is not returned
+        (:meth:`_is_finite`): with ``env.non_finite="reset"`` that env's episode restarts
+        and the policy acts again from its first state.
         """
-        transition, self.state = self.env.step_and_maybe_reset(state)
+        if state.batch_dims == 0:
+            transition, self.state = self._step_one(self.env, state)
+            return transition
+        steps = [self._step_one(env, row) for env, row in zip(self.envs, state.unbind(0))]
+        self.state = torch.stack([next_state for _, next_state in steps])
+        return torch.stack([transition for transition, _ in steps])
+
+    def _step_one(
+        self, env: EnvBase, state: TensorDictBase
+    ) -> tuple[TensorDictBase, TensorDictBase]:
+        """One env's finite transition ``[]`` from ``state`` and its next state."""
+        transition, next_state = env.step_and_maybe_reset(state)
         while not self._is_finite(transition):
-            transition, self.state = self.env.step_and_maybe_reset(self.act(self.state))
-        return transition
+            transition, next_state = env.step_and_maybe_reset(self.act(env.reset()))
+        return transition, next_state
 
     def store(self, transition: TensorDictBase) -> None:
-        """Add ``transition`` to the replay buffer (raw observations; the normaliser's
-        statistics take its next observation), count the step, log ended episodes."""
-        transitions = transition.unsqueeze(0)
+        """Add ``transition`` (``[]``, or ``[E]`` in env order) to the replay buffer (raw
+        observations; the normaliser's statistics take the next observations), count the
+        env steps, log ended episodes."""
+        transitions = transition.unsqueeze(0) if transition.batch_dims == 0 else transition
         self.buffer.extend(transitions.select(*self.transition_keys))
         if self.algorithm.normalizer is not None:
-            self.algorithm.normalizer.update(transition["next", "observation"])
-        self.step += 1
+            self.algorithm.normalizer.update(transitions["next", "observation"])
+        self.step += transitions.shape[0]
         self.record.log_episodes(transitions, self.step)
 
     def boundary_due(self) -> bool:
@@ -381,7 +414,7 @@ class Trainer:
         """Whether the step's observation and reward are finite (CPU tensors: no device sync).
 
         When not, raise :class:`NonFiniteTransitionError` (``env.non_finite="stop"``) or
-        reset the episode and count it (``"reset"``); the transition is not stored.
+        count it (``"reset"``: the caller resets the episode); the transition is not stored.
         """
         observation, reward = batch["next", "observation"], batch["next", "reward"]
         if torch.cat([observation.flatten(), reward.flatten()]).isfinite().all():
@@ -393,7 +426,6 @@ class Trainer:
                 f"stopped before storing it, {self._last_checkpoint()}"
             )
         self.record.count_non_finite_reset(self.step)
-        self.state = self.env.reset()
         return False
 
     def _last_checkpoint(self) -> str:
@@ -432,7 +464,7 @@ class Trainer:
     def check_stop_request(self) -> int | None:
         """Every ``STOP_CHECK_STEPS`` env steps, act on a stop request file in the run
         directory as on its signal (a sweep trial has no signal handler); return its signal."""
-        if self.step % STOP_CHECK_STEPS:
+        if self.step % (STOP_CHECK_STEPS * len(self.envs)):
             return None
         signum = read_stop_request(self.run_dir)
         if signum is not None:
@@ -454,11 +486,11 @@ class Trainer:
         The env's reset replays the checkpointed episode (:class:`EpisodeReplay`).
         """
         self.step = self.checkpoint_step = load_run_state(state, self._parts())
-        self.state = self.env.reset()
+        self.state = self.reset_envs()
 
     def _parts(self) -> RunParts:
         updater = self.algorithm.updater
-        return RunParts(updater, self.generator, self.replay_shards, self.buffer, self.env,
+        return RunParts(updater, self.generator, self.replay_shards, self.buffer, self.envs,
                         self.eval_env, self.record, self.algorithm.normalizer)  # fmt: skip
 
     def save_checkpoint(self) -> None:
@@ -477,7 +509,8 @@ class Trainer:
 
     def close(self) -> None:
         """Close the environments and release the run directory."""
-        self.env.close()
+        for env in self.envs:
+            env.close()
         self.eval_env.close()
         self._lock.close()
 
