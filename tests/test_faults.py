@@ -334,6 +334,30 @@ def test_non_finite_env_output_can_reset_the_episode(
     assert counted.read_text().splitlines() == ["149,1.0"]
 
 
+def test_a_non_finite_step_resets_only_its_env(tmp_path: Path, monkeypatch) -> None:
+    """env.num_envs=2: the first env's 150th step is dropped and that env restarts; the
+    other env goes on, and every iteration still stores one transition per env."""
+    poisoned = PoisonedEnv("reward", at=150)
+    monkeypatch.setattr(loop, "make_any_env", poisoned)
+    config = tiny_config(tmp_path, "env.non_finite=reset", "env.num_envs=2")
+    assert train(config, run_dir=tmp_path / "run").step == 300
+    assert poisoned.poison.calls == 151  # 150 stored steps of the first env, one dropped
+    buffer = stored_replay(tmp_path / "run")
+    stored = buffer.storage[: len(buffer)]
+    assert len(buffer) == 300 and all(torch.isfinite(v).all() for v in _leaves(stored.to_dict()))
+    first_env = stored[0::2]
+    # the step after the dropped one is the first of a fresh episode: it does not continue
+    # the stored step before it (149 of the first env's steps come before)
+    assert not first_env["next", "done"][148]
+    assert not torch.equal(first_env["observation"][149], first_env["next", "observation"][148])
+    second_env = stored[1::2]  # goes on: each of its steps continues the one before
+    continues = ~second_env["next", "done"][:-1].reshape(-1)
+    assert torch.equal(second_env["observation"][1:][continues],
+                       second_env["next", "observation"][:-1][continues])  # fmt: skip
+    counted = tmp_path / "run" / "metrics" / "scalars" / "train" / "non_finite_resets.csv"
+    assert counted.read_text().splitlines() == ["298,1.0"]
+
+
 def _leaves(tree: dict) -> Iterator[torch.Tensor]:
     for value in tree.values():
         if isinstance(value, dict):

@@ -229,6 +229,8 @@ def test_check_vectorizable_names_what_is_wrong(tmp_path: Path) -> None:
         check_vectorizable([configs[0], tiny_config(tmp_path, "seed=1", "loss.kappa=2.0")])
     with pytest.raises(ValueError, match="distinct"):
         check_vectorizable([configs[0], configs[0]])
+    with pytest.raises(ValueError, match=r"^env.num_envs is not supported with vectorized seeds"):
+        check_vectorizable(seed_configs(tmp_path, (0, 1), "env.num_envs=2"))
 
 
 @pytest.mark.parametrize(
