@@ -50,6 +50,10 @@ def test_loop_speed_bench_times_both_phases(capsys) -> None:
     assert all(len(chunks) == 2 and all(t > 0 for t in chunks) for chunks in timings.values())
     with pytest.raises(SystemExit):  # more steps than the random phase holds
         loop_speed.main(["--chunk", "600", "--rounds", "3"])
+    assert loop_speed.main(["--chunk", "20", "--rounds", "1", "--num-envs", "4"]) == 0
+    assert set(json.loads(capsys.readouterr().out)) == {"random", "learning"}
+    with pytest.raises(SystemExit):  # 3 envs do not fit chunks of 20 steps
+        loop_speed.main(["--chunk", "20", "--rounds", "1", "--num-envs", "3"])
 
 
 def test_eval_speed_bench_times_every_contender(capsys) -> None:
