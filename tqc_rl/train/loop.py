@@ -158,8 +158,10 @@ class Trainer:
 
     Construction sets torch's CPU thread count when ``config.num_threads`` is not 0,
     seeds the torch, numpy and Python generators with ``config.seed``, builds the
-    training env (with :class:`~tqc_rl.train.env.EpisodeReplay`, so its episode is part
-    of the checkpoint) and the evaluation env (seeded with ``seed + EVAL_SEED_OFFSET``),
+    ``env.num_envs`` training envs ``envs`` (``env`` is the first; each seeded
+    :func:`~tqc_rl.train.env.env_seed`, with :class:`~tqc_rl.train.env.EpisodeReplay`, so
+    its episode is part of the checkpoint) and the evaluation env (seeded with
+    ``seed + EVAL_SEED_OFFSET``),
     the algorithm from the registry, the replay buffer on ``config.device`` and the run's
     :class:`RunRecord` (logger; ``on_evaluation(step, mean, std)`` is called after each
     evaluation is recorded). Bad config values raise ``ValueError`` before anything is
