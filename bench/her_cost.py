@@ -17,7 +17,7 @@ round by round, medians over rounds, each per batch:
 * ``update``: one TQC update (``Updater.step``).
 
 ``--compile`` runs the update and the relabeller's goal search through ``torch.compile``,
-as the goal recipes do.
+as the goal recipes do. One torch thread, as the recipes.
 
     python -m bench.her_cost [--rounds 7] [--batches 50] [--device cpu] [--compile] [--json]
 """
@@ -133,6 +133,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--compile", action="store_true", help="the compiled update (recipes')")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
+    torch.set_num_threads(1)  # as the goal recipes (num_threads=1)
     timed = contenders(args.device, args.compile)
     for step in timed.values():  # warm-up (Adam's lazy state, allocator)
         for _ in range(3):
