@@ -35,6 +35,7 @@ from tqc_rl.train.rundir import (
     read_config,
 )
 from tqc_rl.train.vectorized import (
+    BatchedPolicy,
     VectorizedTrainer,
     check_vectorizable,
     resume_vectorized,
@@ -65,8 +66,10 @@ def test_seed_3_of_four_is_seed_3_alone(four_seeds: list[Path], tmp_path: Path) 
     assert read_config(vectorized).seed == read_config(alone).seed == 3
     ours, theirs = stored_replay(vectorized), stored_replay(alone)
     assert len(ours) == len(theirs) == STEPS
-    first = theirs.storage[:32]  # collected by the initial actor, before any update
-    assert_same_state(ours.storage[:32].to_dict(), first.to_dict(), "first transitions")
+    # the first 32 are collected by the initial actor, before any update: the same draws,
+    # through one batched forward instead of the seed's own (floating-point reassociation)
+    for key, value in theirs.storage[:32].items(True, True):
+        torch.testing.assert_close(ours.storage[:32][key], value, atol=1e-6, rtol=1e-6)
     for key, value in theirs.storage[:STEPS].items(True, True):
         torch.testing.assert_close(ours.storage[:STEPS][key], value, atol=1e-4, rtol=1e-4)
     a, b = load_checkpoint(vectorized / CHECKPOINT_FILE), load_checkpoint(alone / CHECKPOINT_FILE)
@@ -198,6 +201,28 @@ def test_a_sweep_retry_keeps_the_seeds_that_checkpointed(
             atol=1e-5,
             rtol=1e-4,
         )
+
+
+@pytest.mark.parametrize("compile", [False, True])
+def test_the_batched_policy_acts_as_each_seeds_own(compile: bool, tmp_path: Path) -> None:
+    """One forward for three seeds: seed s's action is its own policy's for its noise, also
+    after an update (the batched actor reads the updated parameters)."""
+    trainer = VectorizedTrainer(seed_configs(tmp_path, (0, 1, 2), f"optim.compile={compile}"))
+    try:
+        policy = trainer.policy
+        assert isinstance(policy, BatchedPolicy)
+        trainer.run(until=40)  # 8 updates (from 32)
+        seeds = trainer.trainers
+        observation = torch.stack([t.state.select("observation") for t in seeds])
+        noise = torch.randn(3, *seeds[0].env.action_spec.shape)
+        actions = policy(observation, noise)
+        for index, seed in enumerate(seeds):
+            with torch.no_grad():
+                own = seed.algorithm.exploratory_action(observation[index], noise[index])
+            torch.testing.assert_close(actions[index], own, atol=1e-6, rtol=1e-6)
+        assert not torch.allclose(actions[0], actions[1])  # each seed its own actor
+    finally:
+        trainer.close()
 
 
 def test_a_stop_request_checkpoints_every_seed_at_one_step(tmp_path: Path) -> None:

@@ -336,11 +336,11 @@ class Trainer:
         loss = self.algorithm.updater.loss
         if isinstance(loss, MaxEntropyLoss):
             key = loss.tensor_keys.action_noise
-            batch.set(("next", key), self._normal(batch.batch_size))
-            batch.set(key, self._normal(batch.batch_size))
+            batch.set(("next", key), self.standard_normal(batch.batch_size))
+            batch.set(key, self.standard_normal(batch.batch_size))
         return batch
 
-    def _normal(self, batch_size: Sequence[int]) -> torch.Tensor:
+    def standard_normal(self, batch_size: Sequence[int]) -> torch.Tensor:
         """Standard normal draws ``[*batch_size, A]`` on the device, from the run's generator."""
         shape = (*batch_size, self.env.action_spec.shape[-1])
         return torch.randn(shape, device=self.device, generator=self.generator)
@@ -355,7 +355,7 @@ class Trainer:
             action = torch.rand(shape, device=self.device, generator=self.generator) * 2 - 1
         else:
             observation = state.select(*self.algorithm.policy.in_keys).to(self.device)
-            noise = self._normal(state.batch_size)
+            noise = self.standard_normal(state.batch_size)
             with torch.no_grad():
                 action = self.algorithm.exploratory_action(observation, noise)
         return state.set("action", action.cpu())  # the one host sync of an iteration

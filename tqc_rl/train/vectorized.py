@@ -3,7 +3,8 @@
 :class:`VectorizedTrainer` holds one :class:`~tqc_rl.train.loop.Trainer` per seed (its
 env, replay buffer, evaluation env, run directory, logs and checkpoints, the
 same as a single-seed run's) and replaces their ``S`` updates by one
-:class:`~tqc_rl.update.VectorizedUpdater` step over the stacked networks.
+:class:`~tqc_rl.update.VectorizedUpdater` step over the stacked networks, and their ``S``
+collecting forwards by one :class:`BatchedPolicy` forward over the stacked actors.
 
 Each seed draws every random number of its loop (exploration, replay sampling, the
 update's reparameterisation noise) from its own ``Trainer.generator``, in the order its
@@ -22,7 +23,10 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
+from torch import Tensor
 
+from tqc_rl.train.algorithms import Algorithm
 from tqc_rl.train.config import TrainConfig, config_to_dict, validate_config
 from tqc_rl.train.loop import OnEvaluation, Trainer, TrainResult, show_progress, training_session
 from tqc_rl.train.rundir import CHECKPOINT_FILE, load_run, write_config
@@ -43,6 +47,39 @@ class SeedUpdater:
     def state_dict(self) -> dict:
         loss_state = {key: value.clone() for key, value in self.loss.state_dict().items()}
         return {"loss": loss_state, "optimizer": self.vectorized.seed_optimizer_state(self.index)}
+
+
+class BatchedPolicy:
+    """The ``S`` seeds' exploratory actions in one forward: ``torch.vmap`` of
+    :meth:`~tqc_rl.train.algorithms.Algorithm.exploratory_action` over their stacked actor
+    parameters.
+
+    Args:
+        algorithm: one seed's (its ``policy`` runs each seed's parameters in turn).
+        params: the seeds' actor parameters ``[S]``, keyed as ``TensorDict.from_module``
+            of ``algorithm.policy`` (the :class:`~tqc_rl.update.VectorizedUpdater`'s
+            stacked ``actor_network_params``, so updates show at once).
+
+    Keyword Args:
+        compile: run the batched forward through ``torch.compile``.
+    """
+
+    def __init__(self, algorithm: Algorithm, params: TensorDictBase, *, compile: bool) -> None:
+        self.algorithm, self.params = algorithm, params
+        actions = torch.vmap(self._seed_action, (0, 0, 0), randomness="error")
+        self._run = torch.compile(actions) if compile else actions
+
+    def _seed_action(self, params: TensorDictBase, observation: TensorDictBase,
+                     noise: Tensor) -> Tensor:  # fmt: skip
+        with params.to_module(self.algorithm.policy):
+            return self.algorithm.exploratory_action(observation, noise)
+
+    def __call__(self, observation: TensorDictBase, noise: Tensor) -> Tensor:
+        """Seed ``s``'s action ``[S, A]`` at its ``observation`` ``[S]`` for its standard
+        normal draws ``noise`` ``[S, A]`` (what its own policy gives, to floating-point
+        reassociation)."""
+        with torch.no_grad():
+            return self._run(self.params, observation, noise)
 
 
 def check_vectorizable(configs: Sequence[TrainConfig]) -> None:
@@ -91,12 +128,13 @@ class VectorizedTrainer:
         on_evaluation: called after each evaluation of the first seed, as in
             :func:`~tqc_rl.train.loop.train` (a sweep trial reports it).
 
-    Every seed samples its update's batch and takes its env step, then the ``S`` updates
-    run as one :class:`~tqc_rl.update.VectorizedUpdater` step (after the env steps: unlike
-    a single-seed run's, they do not overlap them), then every seed logs, evaluates and
-    checkpoints as its single-seed run would. SIGINT and SIGTERM checkpoint every seed.
-    A non-finite loss in any seed stops them all before any checkpoint is written, so the
-    seeds' checkpoints stay at one step.
+    Every seed samples its update's batch and draws its exploration noise, the seeds act
+    in one :class:`BatchedPolicy` forward, every seed takes its env step and stores it,
+    then the ``S`` updates run as one :class:`~tqc_rl.update.VectorizedUpdater` step
+    (after the env steps: unlike a single-seed run's, they do not overlap them), then
+    every seed logs, evaluates and checkpoints as its single-seed run would. SIGINT and
+    SIGTERM checkpoint every seed. A non-finite loss in any seed stops them all before any
+    checkpoint is written, so the seeds' checkpoints stay at one step.
     """
 
     def __init__(
@@ -124,7 +162,10 @@ class VectorizedTrainer:
                 if states is not None:
                     trainer.load_state_dict(states[index])
             updaters: list[Updater] = [t.algorithm.updater for t in self.trainers]
-            self.updater = VectorizedUpdater(updaters, compile=configs[0].optim.compile)
+            compile = configs[0].optim.compile
+            self.updater = VectorizedUpdater(updaters, compile=compile)
+            actors = self.updater.params.get("actor_network_params")
+            self.policy = BatchedPolicy(self.trainers[0].algorithm, actors, compile=compile)
         except BaseException:
             self.close()
             raise
@@ -155,11 +196,9 @@ class VectorizedTrainer:
     def iterate(self) -> None:
         """One iteration of every seed: its batch, action, env step and store, in its own
         draws; then the seeds' updates as one; then their logs, evaluations, checkpoints."""
-        samples = []
-        for trainer in self.trainers:  # each seed's draws in its single-seed order
-            if trainer.updating:
-                samples.append(trainer.sample_update_batch())
-            trainer.store(trainer.step_env(trainer.act(trainer.state)))
+        samples = [trainer.sample_update_batch() for trainer in self.trainers if trainer.updating]
+        for trainer, state in zip(self.trainers, self.act(), strict=True):
+            trainer.store(trainer.step_env(state))
         if samples:
             outputs = self.updater.step(torch.stack(samples))
             for trainer, output in zip(self.trainers, outputs.unbind(0)):
@@ -168,6 +207,20 @@ class VectorizedTrainer:
             self._raise_if_any_diverged()
             for trainer in self.trainers:
                 trainer.after_step()
+
+    def act(self) -> list[TensorDictBase]:
+        """Every seed's current state with its ``action``: in the random phase each seed's
+        :meth:`~tqc_rl.train.loop.Trainer.act`; after it, each seed's noise from its own
+        generator (after its update batch's draws, its single-seed order), then one
+        :class:`BatchedPolicy` forward."""
+        first = self.trainers[0]
+        if first.step < first.config.random_steps:
+            return [trainer.act(trainer.state) for trainer in self.trainers]
+        keys = first.algorithm.policy.in_keys
+        observation = torch.stack([t.state.select(*keys) for t in self.trainers]).to(first.device)
+        noise = torch.stack([t.standard_normal(t.state.batch_size) for t in self.trainers])
+        actions = self.policy(observation, noise).cpu()  # the one host sync of an iteration
+        return [t.state.set("action", a) for t, a in zip(self.trainers, actions.unbind(0))]
 
     def save_checkpoints(self) -> None:
         """Checkpoint every seed now."""
