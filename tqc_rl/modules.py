@@ -43,6 +43,7 @@ def check_network_options(
     layer_norm: bool = False,
     dropout: float = 0.0,
     hidden_dtype: torch.dtype | None = None,
+    batch_renorm: bool = False,
     names: Mapping[str, str] | None = None,
 ) -> None:
     """Raise ``ValueError`` for options of :class:`QuantileCriticEnsemble` that do not fit.
@@ -65,8 +66,9 @@ def check_network_options(
             f"{key('num_cells')} must repeat one width, one entry per residual block, for "
             f"{key('block')}=simba, got {tuple(num_cells)}"
         )
-    for argument, value in (("layer_norm", layer_norm), ("dropout", dropout),
-                            ("hidden_dtype", hidden_dtype)):  # fmt: skip
+    simba_excludes = {"layer_norm": layer_norm, "dropout": dropout,
+                      "hidden_dtype": hidden_dtype, "batch_renorm": batch_renorm}  # fmt: skip
+    for argument, value in simba_excludes.items():
         if value:
             raise ValueError(
                 f"{key(argument)}={value} applies to {key('block')}=mlp only (SimBa's blocks "
@@ -169,6 +171,97 @@ class EnsembleLayerNorm(nn.Module):
         return f"n_members={self.n_members}, width={self.width}, eps={self.eps}"
 
 
+class EnsembleBatchRenorm(nn.Module):
+    """``N`` independent batch renormalisations, one per member, over the batch (Ioffe 2017,
+    "Batch Renormalization"; CrossQ's critic layers, Bhatt et al. 2024).
+
+    In training mode ``(x - mean_B) / std_B * r + d`` with the batch's mean and (unbiased)
+    variance, ``std = sqrt(var + eps)``; ``r = 1`` and ``d = 0`` (batch norm) for the first
+    ``warmup_steps`` training forwards, then ``r = clamp(std_B / std_running, 1/max_r,
+    max_r)`` and ``d = clamp((mean_B - mean_running) / std_running, -max_d, max_d)`` (no
+    gradient), the paper's formula; every training forward moves the running statistics
+    by ``momentum`` as sb3-contrib's ``BatchRenorm`` does (its warm-up and its eval mode
+    give the same numbers; after the warm-up it writes the correction as a shifted mean and
+    variance, whose gradient is NaN for a feature constant over the batch, a dead ReLU).
+    In eval mode the running statistics normalise and nothing changes. No host sync (the
+    warm-up is a tensor ``where``). Affine ``weight`` and ``bias`` ``[N, width]``; running
+    statistics and the forward count are buffers (in the ``state_dict``).
+
+    Shape:
+        ``[N, B, width]`` or a shared input ``[B, width]`` -> ``[N, B, width]``.
+    """
+
+    def __init__(
+        self,
+        n_members: int,
+        width: int,
+        *,
+        momentum: float = 0.01,
+        eps: float = 1e-3,
+        warmup_steps: int = 100_000,
+        max_r: float = 3.0,
+        max_d: float = 5.0,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
+    ) -> None:
+        super().__init__()
+        self.n_members, self.width = n_members, width
+        self.momentum, self.eps, self.warmup_steps = momentum, eps, warmup_steps
+        self.max_r, self.max_d = max_r, max_d
+        factory = {"device": device, "dtype": dtype}
+        self.weight = nn.Parameter(torch.empty(n_members, width, **factory))
+        self.bias = nn.Parameter(torch.empty(n_members, width, **factory))
+        self.register_buffer("running_mean", torch.empty(n_members, width, **factory))
+        self.register_buffer("running_var", torch.empty(n_members, width, **factory))
+        self.register_buffer("steps", torch.zeros((), dtype=torch.long, device=device))
+        self.reset_parameters()
+
+    @torch.no_grad()
+    def reset_parameters(self) -> None:
+        """Affine identity, running statistics of a fresh layer (mean 0, variance 1), no
+        forward counted."""
+        nn.init.ones_(self.weight)
+        nn.init.zeros_(self.bias)
+        self.running_mean.zero_()
+        self.running_var.fill_(1.0)
+        self.steps.zero_()
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = x.to(self.weight.dtype)
+        if x.ndim == 2:
+            x = x.expand(self.n_members, *x.shape)
+        if self.training:
+            mean, var = x.mean(dim=1), x.var(dim=1)  # [N, width]
+            std = (var + self.eps).sqrt()
+            running_std = (self.running_var + self.eps).sqrt()
+            r = (std / running_std).detach().clamp(1 / self.max_r, self.max_r)
+            d = ((mean - self.running_mean) / running_std).detach().clamp(-self.max_d, self.max_d)
+            renorm = self.steps > self.warmup_steps
+            r, d = torch.where(renorm, r, 1.0), torch.where(renorm, d, 0.0)
+            x = (x - mean.unsqueeze(1)) / std.unsqueeze(1) * r.unsqueeze(1) + d.unsqueeze(1)
+            with torch.no_grad():  # add_, not +=: no attribute assignment under functional_call
+                self.running_mean.add_(self.momentum * (mean.detach() - self.running_mean))
+                self.running_var.add_(self.momentum * (var.detach() - self.running_var))
+                self.steps.add_(1)
+        else:
+            x = (x - self.running_mean.unsqueeze(1)) / (
+                self.running_var.unsqueeze(1) + self.eps
+            ).sqrt()
+        return torch.addcmul(self.bias.unsqueeze(1), x, self.weight.unsqueeze(1))
+
+    def extra_repr(self) -> str:
+        return (f"n_members={self.n_members}, width={self.width}, momentum={self.momentum}, "
+                f"eps={self.eps}, warmup_steps={self.warmup_steps}")  # fmt: skip
+
+
+def set_batch_renorm_training(network: nn.Module, training: bool) -> None:
+    """Put ``network``'s :class:`EnsembleBatchRenorm` layers (only) in training mode or
+    not, as sb3-contrib's ``set_bn_training_mode`` (dropout keeps its mode)."""
+    for module in network.modules():
+        if isinstance(module, EnsembleBatchRenorm):
+            module.train(training)
+
+
 class _ReLUFromOutput(torch.autograd.Function):
     """``relu`` whose backward reads its output: ``grad * sign(out)``.
 
@@ -243,7 +336,10 @@ class QuantileCriticEnsemble(nn.Module):
       ``num_cells``. Dropout then LayerNorm is DroQ's order (Hiraoka et al. 2022, "Dropout
       Q-Functions for Doubly Efficient Reinforcement Learning"; sbx's ``ContinuousCritic``:
       ``Dense, Dropout, LayerNorm, activation``); every critic draws its own dropout mask and
-      has its own LayerNorm (:class:`EnsembleLayerNorm`).
+      has its own LayerNorm (:class:`EnsembleLayerNorm`). With ``batch_renorm``, CrossQ's
+      critic (Bhatt et al. 2024; sb3-contrib's ``CrossQ`` critic): an
+      :class:`EnsembleBatchRenorm` before every linear layer, the output layer's included
+      (``renorm -> linear -> activation`` per hidden layer, then ``renorm -> linear``).
     * ``"simba"``: SimBa (Lee et al. 2024, "SimBa: Simplicity Bias for Scaling Up Parameters
       in Deep Reinforcement Learning"; sbx's ``SimbaContinuousCritic``): a linear embedding
       to the width ``w`` of ``num_cells`` (one entry per residual block, all equal), blocks
@@ -252,7 +348,7 @@ class QuantileCriticEnsemble(nn.Module):
       orthogonal weights, sbx He-normal ones in the blocks).
 
     ``layers`` holds the linear layers in the order they are drawn (the output layer last),
-    ``norms`` the LayerNorms.
+    ``norms`` the LayerNorms, ``renorms`` the batch renormalisations.
 
     Args:
         in_features: width of the concatenated inputs (observation + action).
@@ -271,6 +367,11 @@ class QuantileCriticEnsemble(nn.Module):
         dropout: the dropout probability in ``[0, 1)`` after each hidden linear layer
             (``block="mlp"``; active in training mode).
         block: ``"mlp"`` or ``"simba"`` (:data:`BLOCKS`).
+        batch_renorm: CrossQ's batch renormalisation before each linear layer
+            (``block="mlp"``; sb3-contrib's defaults: momentum 0.01, eps 1e-3, 100 000
+            warm-up forwards). Its batch statistics make the critic's output depend on
+            the whole batch in training mode; :class:`~tqc_rl.TQCLoss` with ``crossq``
+            sets the modes.
 
     Shape:
         ``forward(*inputs)``: inputs ``[*batch, d_i]`` are concatenated on the last
@@ -289,6 +390,7 @@ class QuantileCriticEnsemble(nn.Module):
         layer_norm: bool = False,
         dropout: float = 0.0,
         block: str = "mlp",
+        batch_renorm: bool = False,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -301,7 +403,7 @@ class QuantileCriticEnsemble(nn.Module):
         for width in num_cells:
             _check_positive("num_cells entries", width)
         check_network_options(num_cells, block=block, layer_norm=layer_norm, dropout=dropout,
-                              hidden_dtype=hidden_dtype)  # fmt: skip
+                              hidden_dtype=hidden_dtype, batch_renorm=batch_renorm)  # fmt: skip
         self.in_features = in_features
         self.n_critics = n_critics
         self.n_quantiles = n_quantiles
@@ -321,6 +423,10 @@ class QuantileCriticEnsemble(nn.Module):
             EnsembleLinear(n_critics, w_in, w_out, **factory) for w_in, w_out in shapes
         )
         self.norms = nn.ModuleList(EnsembleLayerNorm(n_critics, w, **factory) for w in norm_widths)
+        renorm_widths = (in_features, *self.num_cells) if batch_renorm else ()
+        self.renorms = nn.ModuleList(
+            EnsembleBatchRenorm(n_critics, w, **factory) for w in renorm_widths
+        )
         self.dropout = nn.Dropout(dropout) if dropout else None
         self.activation = _fast_activation(activation)()
         self.hidden_dtype = hidden_dtype
@@ -341,13 +447,15 @@ class QuantileCriticEnsemble(nn.Module):
     def _mlp(self, h: Tensor) -> Tensor:
         """``block="mlp"``'s hidden layers: ``[B, in]`` (or ``[N, B, in]``) -> ``[N, B, w]``."""
         for index, layer in enumerate(self.layers[:-1]):
+            if self.renorms:
+                h = self.renorms[index](h)
             h = layer(h, self.hidden_dtype)
             if self.dropout is not None:
                 h = self.dropout(h)
             if self.norms:
                 h = self.norms[index](h)
             h = self.activation(h)
-        return h
+        return self.renorms[-1](h) if self.renorms else h
 
     def _simba(self, h: Tensor) -> Tensor:
         """``block="simba"``'s embedding, residual blocks and final LayerNorm:
@@ -371,6 +479,7 @@ class QuantileCriticEnsemble(nn.Module):
             f"n_quantiles={self.n_quantiles}, num_cells={self.num_cells}"
             + ("" if self.block == "mlp" else f", block={self.block}")
             + ("" if self.hidden_dtype is None else f", hidden_dtype={self.hidden_dtype}")
+            + (", batch_renorm=True" if self.renorms else "")
         )
 
 
@@ -388,6 +497,7 @@ def make_critic(
     layer_norm: bool = False,
     dropout: float = 0.0,
     block: str = "mlp",
+    batch_renorm: bool = False,
     device: torch.device | str | None = None,
 ) -> TensorDictModule:
     """A :class:`QuantileCriticEnsemble` as a ``TensorDictModule``.
@@ -397,8 +507,8 @@ def make_critic(
     Reads ``in_keys`` (concatenated, ``observation_dim + A`` features in total) and writes
     ``out_key`` with shape ``[*batch, n_critics, n_quantiles]``.
     ``hidden_dtype=torch.bfloat16`` is the opt-in bf16 path of the hidden layers;
-    ``layer_norm``, ``dropout`` and ``block`` are :class:`QuantileCriticEnsemble`'s (the
-    defaults: today's critics).
+    ``layer_norm``, ``dropout``, ``block`` and ``batch_renorm`` are
+    :class:`QuantileCriticEnsemble`'s (the defaults: today's critics).
     """
     _check_positive("observation_dim", observation_dim)
     ensemble = QuantileCriticEnsemble(
@@ -411,6 +521,7 @@ def make_critic(
         layer_norm=layer_norm,
         dropout=dropout,
         block=block,
+        batch_renorm=batch_renorm,
         device=device,
     )
     return TensorDictModule(ensemble, in_keys=list(in_keys), out_keys=[out_key])
@@ -684,7 +795,7 @@ def _reset_layer(layer: nn.Module, generator: torch.Generator | None) -> None:
     """Reinitialise one layer as its constructor does, drawing from ``generator``."""
     if isinstance(layer, EnsembleLinear):
         layer.reset_parameters(generator)
-    elif isinstance(layer, EnsembleLayerNorm):
+    elif isinstance(layer, (EnsembleLayerNorm, EnsembleBatchRenorm)):
         layer.reset_parameters()
     else:  # nn.Linear.reset_parameters, whose draws take no generator
         nn.init.kaiming_uniform_(layer.weight, a=math.sqrt(5), generator=generator)
@@ -703,20 +814,22 @@ def reset_parameters(
     ``generator`` seeded ``s`` gives the weights of the same network built after
     ``torch.manual_seed(s)``; ``"last"``: only the output layer (the last linear layer).
     ``generator=None`` draws from torch's global generator. Raises ``ValueError`` for a
-    network with trainable parameters outside ``nn.Linear``, :class:`EnsembleLinear` and
-    :class:`EnsembleLayerNorm` layers (a reset would miss them).
+    network with trainable parameters outside ``nn.Linear``, :class:`EnsembleLinear`,
+    :class:`EnsembleLayerNorm` and :class:`EnsembleBatchRenorm` layers (a reset would miss
+    them); a batch renormalisation's running statistics restart with it.
     """
     if layers not in RESET_LAYERS:
         raise ValueError(f"layers must be one of {', '.join(RESET_LAYERS)}, got {layers!r}")
+    norms = (EnsembleLayerNorm, EnsembleBatchRenorm)
     known = [m for m in network.modules()
-             if isinstance(m, (nn.Linear, EnsembleLinear, EnsembleLayerNorm))]  # fmt: skip
+             if isinstance(m, (nn.Linear, EnsembleLinear, *norms))]  # fmt: skip
     covered = {id(p) for layer in known for p in layer.parameters()}
     missed = [name for name, p in network.named_parameters()
               if p.requires_grad and id(p) not in covered]  # fmt: skip
     if missed:
         raise ValueError(f"reset_parameters cannot reinitialise {', '.join(missed)}")
     if layers == "last":
-        known = [layer for layer in known if not isinstance(layer, EnsembleLayerNorm)][-1:]
+        known = [layer for layer in known if not isinstance(layer, norms)][-1:]
     for layer in known:
         _reset_layer(layer, generator)
     return [p for layer in known for p in layer.parameters()]

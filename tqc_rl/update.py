@@ -100,6 +100,8 @@ class Updater:
         weight_decay: decoupled weight decay ``>= 0`` of the actor and critic parameters
             (AdamW, Loshchilov and Hutter 2019; BRO uses it). ``0`` (default): Adam, as
             before, step for step.
+        adam_beta1: Adam's first-moment decay, in ``[0, 1)`` (default 0.9; CrossQ: 0.5);
+            the second is 0.999.
         actor_delay: calls per actor and temperature step, ``>= 1``. ``1`` (default):
             every call steps all three groups, as before, step for step.
         compile: run the whole update through ``torch.compile`` (mode ``"default"``; the
@@ -121,6 +123,7 @@ class Updater:
         alpha_lr: float = 3e-4,
         tau: float = 0.005,
         weight_decay: float = 0.0,
+        adam_beta1: float = 0.9,
         actor_delay: int = 1,
         compile: bool = False,
         cudagraphs: bool | None = None,
@@ -133,6 +136,8 @@ class Updater:
             raise ValueError(f"tau must be in (0, 1], got {tau}")
         if not weight_decay >= 0:
             raise ValueError(f"weight_decay must be >= 0, got {weight_decay}")
+        if not 0.0 <= adam_beta1 < 1.0:
+            raise ValueError(f"adam_beta1 must be in [0, 1), got {adam_beta1}")
         _check_delay("actor_delay", actor_delay)
         self.actor_delay = actor_delay
         self.critic_steps = 0  # calls so far (state_dict keeps it: a resumed run's phase)
@@ -157,7 +162,8 @@ class Updater:
         decay = (
             {"weight_decay": weight_decay, "decoupled_weight_decay": True} if weight_decay else {}
         )
-        self.optimizer = torch.optim.Adam(groups, fused=fused, capturable=cudagraphs, **decay)
+        self.optimizer = torch.optim.Adam(groups, betas=(adam_beta1, 0.999), fused=fused,
+                                          capturable=cudagraphs, **decay)  # fmt: skip
         self.target_updater = SoftUpdate(loss, tau=tau) if loss.delay_qvalue else None
         self.critic_params = groups[1]["params"]
         variants = [self._update] + ([self._update_critics] if actor_delay > 1 else [])
@@ -272,7 +278,7 @@ class TD3Updater(Updater):
         policy_delay: critic steps per actor/target step, ``>= 1`` (TD3: 2).
         actor_lr, critic_lr: Adam learning rates.
         tau: soft target update rate.
-        weight_decay: :class:`~tqc_rl.update.Updater`'s decoupled weight decay.
+        weight_decay, adam_beta1: :class:`~tqc_rl.update.Updater`'s.
         compile: run ``qvalue_loss`` and ``actor_loss`` (and their backward) through
             ``torch.compile``, as :class:`~tqc_rl.update.Updater` does with the whole loss.
     """
@@ -286,12 +292,12 @@ class TD3Updater(Updater):
         critic_lr: float = 3e-4,
         tau: float = 0.005,
         weight_decay: float = 0.0,
+        adam_beta1: float = 0.9,
         compile: bool = False,
     ) -> None:
         _check_delay("policy_delay", policy_delay)
-        super().__init__(
-            loss, actor_lr=actor_lr, critic_lr=critic_lr, tau=tau, weight_decay=weight_decay
-        )
+        super().__init__(loss, actor_lr=actor_lr, critic_lr=critic_lr, tau=tau,
+                         weight_decay=weight_decay, adam_beta1=adam_beta1)  # fmt: skip
         self.policy_delay = policy_delay
         self._qvalue_loss = torch.compile(loss.qvalue_loss) if compile else loss.qvalue_loss
         self._actor_loss = torch.compile(loss.actor_loss) if compile else loss.actor_loss

@@ -26,6 +26,7 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.sac import compute_rsample_log_prob
 from torchrl.objectives.utils import ValueEstimators, default_value_kwargs
 
+from tqc_rl.modules import set_batch_renorm_training
 from tqc_rl.objectives.functional import max_td_error
 
 Reduction = Literal["mean", "sum", "none"]
@@ -48,7 +49,8 @@ class MaxEntropyOptions(CriticLossOptions, total=False):
     fixed_alpha: bool
     target_entropy: Literal["auto"] | float
     action_spec: TensorSpec | None
-    delay_qvalue: bool
+    delay_qvalue: bool | None
+    crossq: bool
 
 
 def reduce_loss(loss: Tensor, reduction: Reduction, weights: Tensor | None = None) -> Tensor:
@@ -304,8 +306,18 @@ class MaxEntropyLoss(EnsembleCriticLoss):
         target_entropy: ``"auto"`` (:func:`auto_target_entropy`: ``-dim(A)`` in the unit
             action space ``[-1, 1]``, shifted by the log-scale of a bounded spec) or a float.
         action_spec: action spec for ``"auto"``; defaults to the actor's spec.
-        delay_qvalue, kappa, reduction, use_prioritized_weights: see
-            :class:`EnsembleCriticLoss`.
+        crossq: CrossQ (Bhatt et al. 2024, "CrossQ: Batch Normalization in Deep
+            Reinforcement Learning for Greater Sample Efficiency and Simplicity"; as
+            sb3-contrib's ``CrossQ``): no target critics; the critic loss runs the current
+            ``(s, a)`` and next ``(s', a' ~ pi(s'))`` batches through the critics in one
+            forward (``[2B]``, so batch-normalised layers see the statistics of both),
+            the next half, detached, giving the target. The critics'
+            :class:`~tqc_rl.modules.EnsembleBatchRenorm` layers run in training mode in
+            that forward only (so :meth:`compute_target` moves their statistics too),
+            in eval mode (running statistics) everywhere else, the actor's pass included.
+        delay_qvalue: keep target critic parameters; ``None`` (default): unless
+            ``crossq`` (which has none: ``True`` with it raises ``ValueError``).
+        kappa, reduction, use_prioritized_weights: see :class:`EnsembleCriticLoss`.
     """
 
     @dataclass
@@ -333,15 +345,23 @@ class MaxEntropyLoss(EnsembleCriticLoss):
         fixed_alpha: bool = False,
         target_entropy: Literal["auto"] | float = "auto",
         action_spec: TensorSpec | None = None,
-        delay_qvalue: bool = True,
+        delay_qvalue: bool | None = None,
+        crossq: bool = False,
         **options: Unpack[CriticLossOptions],
     ) -> None:
+        if crossq and delay_qvalue:
+            raise ValueError("crossq=True keeps no target critics: delay_qvalue must be "
+                             "False or None")  # fmt: skip
+        delay_qvalue = not crossq if delay_qvalue is None else delay_qvalue
         if alpha_init <= 0:
             raise ValueError(f"alpha_init must be > 0, got {alpha_init}")
         for name, value in (("min_alpha", min_alpha), ("max_alpha", max_alpha)):
             if value is not None and value <= 0:
                 raise ValueError(f"{name} must be > 0 or None, got {value}")
         super().__init__(actor_network, qvalue_network, delay_qvalue=delay_qvalue, **options)
+        self.crossq = bool(crossq)
+        if crossq:  # eval mode (running statistics) but in the joint forward
+            set_batch_renorm_training(self.qvalue_network, False)
         self.fixed_alpha = fixed_alpha
         log_alpha = torch.tensor(math.log(alpha_init), device=self._device)
         if fixed_alpha:
@@ -404,8 +424,36 @@ class MaxEntropyLoss(EnsembleCriticLoss):
         return self._critic_atoms(next_td, next_action, self._target_qvalue_params), next_log_prob
 
     def _target(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
-        """Target atoms ``[*B, K]`` (no gradient) and extra detached diagnostics."""
+        """Target atoms ``[*B, K]`` (no gradient) and extra detached diagnostics, from the
+        target critics (with ``crossq``: the critics in the joint forward)."""
+        if self.crossq:
+            _, next_atoms, next_log_prob = self._joint_atoms(tensordict)
+            return self._target_from(tensordict, next_atoms.detach(), next_log_prob)
+        return self._target_from(tensordict, *self._next_value_input(tensordict))
+
+    def _target_from(
+        self, tensordict: TensorDictBase, next_atoms: Tensor, next_log_prob: Tensor
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """Target atoms ``[*B, K]`` for the next state's atoms ``[*B, N, M]`` and
+        ``log pi(a'|s')`` ``[*B]``, and extra detached diagnostics."""
         raise NotImplementedError
+
+    def _joint_atoms(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
+        """CrossQ's joint forward: the critics' atoms ``[*B, N, M]`` at ``(s, a)`` and at
+        ``(s', a' ~ pi(s'))`` from one training-mode pass over both batches, and
+        ``log pi(a'|s')`` ``[*B]`` (no gradient). Only this pass runs the critics'
+        batch renormalisations in training mode (their statistics move)."""
+        next_td = tensordict.get("next")
+        with torch.no_grad():
+            next_action, next_log_prob = self._sample_action(next_td)
+        keys = self.qvalue_network.in_keys
+        following = next_td.select(*keys, strict=False).set(self.tensor_keys.action, next_action)
+        joint = torch.cat([tensordict.select(*keys, strict=False), following])
+        set_batch_renorm_training(self.qvalue_network, True)
+        atoms = self._critic_atoms(joint, None, self.qvalue_network_params)
+        set_batch_renorm_training(self.qvalue_network, False)
+        size = tensordict.batch_size[0]
+        return atoms[:size], atoms[size:], next_log_prob
 
     def _critic_loss(self, atoms: Tensor, target: Tensor) -> Tensor:
         """Per-sample critic loss ``[*B]`` of atoms ``[*B, N, M]`` against ``[*B, K]``."""
@@ -427,9 +475,14 @@ class MaxEntropyLoss(EnsembleCriticLoss):
         atom|``; :meth:`forward` writes it under ``tensor_keys.priority``), ``q_mean`` (mean
         predicted atom), ``target_mean`` (mean target atom) and the subclass's diagnostics.
         """
-        with torch.no_grad():
-            target, diagnostics = self._target(tensordict)
-        atoms = self._critic_atoms(tensordict, None, self.qvalue_network_params)
+        if self.crossq:
+            atoms, next_atoms, next_log_prob = self._joint_atoms(tensordict)
+            with torch.no_grad():
+                target, diagnostics = self._target_from(tensordict, next_atoms, next_log_prob)
+        else:
+            with torch.no_grad():
+                target, diagnostics = self._target(tensordict)
+            atoms = self._critic_atoms(tensordict, None, self.qvalue_network_params)
         loss = self._reduce(self._critic_loss(atoms, target), tensordict)
         metadata = {
             "td_error": max_td_error(atoms, target),

@@ -99,9 +99,10 @@ class EnsembleSACLoss(MaxEntropyLoss):
             "target_mean",
         ]  # fmt: skip
 
-    def _target(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
+    def _target_from(
+        self, tensordict: TensorDictBase, next_atoms: Tensor, next_log_prob: Tensor
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """TD(0) target atoms ``[*B, M]`` from the min/max combination of the critics."""
-        next_atoms, next_log_prob = self._next_value_input(tensordict)
         combined = min_max_combination(next_atoms, self.k)
         return self.td0_target(tensordict, combined - self.alpha * next_log_prob[..., None]), {}
 

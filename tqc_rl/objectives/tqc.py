@@ -51,7 +51,11 @@ class TQCLoss(MaxEntropyLoss):
             (:func:`~tqc_rl.objectives.common.auto_target_entropy`), so the temperature
             follows the same dynamics as the unit-space agent's.
         action_spec: action spec for ``"auto"``; defaults to the actor's spec.
-        delay_qvalue: keep target critic parameters (for ``SoftUpdate``).
+        delay_qvalue: keep target critic parameters (for ``SoftUpdate``); ``None``
+            (default): unless ``crossq``.
+        crossq: CrossQ's target (Bhatt et al. 2024): no target critics, and the current
+            and next batch through the critics in one training-mode forward (see
+            :class:`~tqc_rl.objectives.common.MaxEntropyLoss`).
         reduction: ``"mean"`` (default), ``"sum"`` or ``"none"`` over the batch.
         use_prioritized_weights: weight the losses by ``priority_weight`` when present
             (``"auto"``), always (``True``) or never (``False``).
@@ -115,9 +119,10 @@ class TQCLoss(MaxEntropyLoss):
             "q_mean", "target_mean", "dropped_atoms_sorted", "dropped_atoms",
         ]  # fmt: skip
 
-    def _target(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
+    def _target_from(
+        self, tensordict: TensorDictBase, next_atoms: Tensor, next_log_prob: Tensor
+    ) -> tuple[Tensor, dict[str, Tensor]]:
         """Truncated target atoms ``[*B, N * (M - d)]`` and the dropped-atom shares ``[N]``."""
-        next_atoms, next_log_prob = self._next_value_input(tensordict)
         kept, dropped = truncate_atoms(
             next_atoms,
             self.top_quantiles_to_drop_per_net,

@@ -118,11 +118,13 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
         layer_norm=nets.critic_layer_norm,
         dropout=nets.critic_dropout,
         block=nets.critic_block,
+        batch_renorm=nets.critic_batch_renorm,
         device=device,
     )
     drop, quantile = loss_config.top_quantiles_to_drop_per_net, nets.n_quantiles > 1
     target_entropy = "auto" if loss_config.target_entropy is None else loss_config.target_entropy
-    temperature = {"alpha_init": loss_config.alpha_init, "target_entropy": target_entropy}
+    temperature = {"alpha_init": loss_config.alpha_init, "target_entropy": target_entropy,
+                   "crossq": loss_config.crossq}  # fmt: skip
     if config.algorithm == "td3":
         loss = QuantileTD3Loss(
             actor,
@@ -148,7 +150,8 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
         )
     loss.make_value_estimator(gamma=loss_config.gamma)
     rates = {"actor_lr": optim.actor_lr, "critic_lr": optim.critic_lr, "tau": optim.tau,
-             "weight_decay": optim.weight_decay, "compile": optim.compile}  # fmt: skip
+             "weight_decay": optim.weight_decay, "adam_beta1": optim.adam_beta1,
+             "compile": optim.compile}  # fmt: skip
     if config.algorithm == "td3":
         updater = TD3Updater(loss, policy_delay=TD3_POLICY_DELAY, **rates)
     else:

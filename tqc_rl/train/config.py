@@ -65,6 +65,9 @@ class NetworkConfig:
     critic_block: str = "mlp"
     critic_layer_norm: bool = False
     critic_dropout: float = 0.0
+    # CrossQ's batch renormalisation before each critic linear layer (an mlp; needs
+    # loss.crossq=true; tqc_rl.modules.EnsembleBatchRenorm)
+    critic_batch_renorm: bool = False
 
 
 @dataclass
@@ -83,6 +86,9 @@ class LossConfig:
     alpha_init: float = 1.0  # TQC and SAC: the temperature's initial value
     target_entropy: float | None = None  # None: -dim(A)
     k: float | None = None  # algorithm=sac: k min + (1 - k) max over critics; None: 1 (the min)
+    # CrossQ (tqc and sac): no target critics, the current and next batch through the
+    # critics in one forward (tqc_rl.objectives.common.MaxEntropyLoss's crossq)
+    crossq: bool = False
 
 
 @dataclass
@@ -126,6 +132,8 @@ class OptimConfig:
     utd: int = 1
     # AdamW's decoupled weight decay of the actor and critics (0: Adam); BRO uses it.
     weight_decay: float = 0.0
+    # Adam's first-moment decay (beta2 stays 0.999); CrossQ uses 0.5.
+    adam_beta1: float = 0.9
     # Updates per actor and temperature step (DroQ's and sbx's policy_delay; 1: every
     # update); the critics step every update (tqc_rl.update.Updater, tqc and sac only).
     actor_delay: int = 1
@@ -329,6 +337,8 @@ def validate_config(config: TrainConfig) -> None:
         raise ValueError(f"loss.k must be in [0, 1], got {config.loss.k}")
     if not config.optim.weight_decay >= 0:
         raise ValueError(f"optim.weight_decay must be >= 0, got {config.optim.weight_decay}")
+    if not 0.0 <= config.optim.adam_beta1 < 1.0:
+        raise ValueError(f"optim.adam_beta1 must be in [0, 1), got {config.optim.adam_beta1}")
     if config.optim.reset_layers not in RESET_LAYERS:
         raise ValueError(
             f"optim.reset_layers must be one of {', '.join(RESET_LAYERS)}, "
@@ -370,6 +380,7 @@ def _validate_network_options(config: TrainConfig) -> None:
             "layer_norm": nets.critic_layer_norm,
             "dropout": nets.critic_dropout,
             "hidden_dtype": CRITIC_HIDDEN_DTYPES[nets.critic_hidden_dtype],
+            "batch_renorm": nets.critic_batch_renorm,
         },
     }
     for role, kwargs in options.items():
@@ -417,6 +428,13 @@ def _validate_algorithm(config: TrainConfig) -> None:
                          f"algorithm={algorithm}, got {nets.n_critics}")  # fmt: skip
     if nets.critic_hidden_dtype != "float32" and algorithm != "tqc":
         raise ValueError("networks.critic_hidden_dtype applies only to algorithm=tqc")
+    if loss.crossq and algorithm == "td3":
+        raise ValueError("loss.crossq applies to algorithm=tqc and sac (a learned temperature "
+                         "and no target actor)")  # fmt: skip
+    if nets.critic_batch_renorm and not loss.crossq:
+        raise ValueError("networks.critic_batch_renorm needs loss.crossq=true (the joint forward "
+                         "of the current and next batch; with target critics the next batch "
+                         "would be normalised apart)")  # fmt: skip
     if config.optim.reset_temperature and algorithm == "td3":
         raise ValueError("optim.reset_temperature applies to a learned temperature; "
                          "algorithm=td3 has none")  # fmt: skip

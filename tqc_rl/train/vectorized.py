@@ -100,6 +100,7 @@ def check_vectorizable(configs: Sequence[TrainConfig]) -> None:
         "optim.actor_delay": first.optim.actor_delay > 1,
         "her.enabled": first.her.enabled,
         "networks.normalize_observations": first.networks.normalize_observations,
+        "networks.critic_batch_renorm": first.networks.critic_batch_renorm,  # buffers in vmap
         "env.num_envs": first.env.num_envs > 1,
     }
     for key, used in unsupported.items():
