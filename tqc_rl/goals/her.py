@@ -139,7 +139,8 @@ class HindsightRelabeller:
     def relabel(
         self, batch: TensorDictBase, buffer: TensorDictReplayBuffer, generator: torch.Generator
     ) -> TensorDictBase:
-        """``batch`` ``[B]`` (sampled from ``buffer``, with its ``index``) relabelled in place.
+        """``batch`` ``[B]`` (sampled from ``buffer``, with its ``index``) relabelled in place
+        (the goal entries of its observation tensors are overwritten).
 
         Draws ``2 B`` uniform numbers from ``generator`` whatever the batch: which
         transitions to relabel and where their goals come from.
@@ -166,11 +167,9 @@ class HindsightRelabeller:
         goal = data.get(("next", "achieved_goal"))[source].to(batch.device)
         achieved = batch.get(("next", "achieved_goal"))
         mask = relabel.to(batch.device).unsqueeze(-1)
-        for key in ("observation", ("next", "observation")):
-            observation = batch.get(key)
-            old_goal = observation[..., -self.goal_dim :]
-            new_goal = torch.where(mask, goal.to(observation.dtype), old_goal)
-            batch.set(key, torch.cat([observation[..., : -self.goal_dim], new_goal], dim=-1))
+        for key in ("observation", ("next", "observation")):  # the batch's own copies
+            old_goal = batch.get(key)[..., -self.goal_dim :]
+            old_goal.copy_(torch.where(mask, goal.to(old_goal.dtype), old_goal))
         reward = batch.get(("next", "reward"))
         new_reward = self.reward_fn(achieved, goal).to(reward.dtype).reshape(reward.shape)
         batch.set(("next", "reward"), torch.where(mask, new_reward, reward))
