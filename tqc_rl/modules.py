@@ -254,14 +254,6 @@ class EnsembleBatchRenorm(nn.Module):
                 f"eps={self.eps}, warmup_steps={self.warmup_steps}")  # fmt: skip
 
 
-def set_batch_renorm_training(network: nn.Module, training: bool) -> None:
-    """Put ``network``'s :class:`EnsembleBatchRenorm` layers (only) in training mode or
-    not, as sb3-contrib's ``set_bn_training_mode`` (dropout keeps its mode)."""
-    for module in network.modules():
-        if isinstance(module, EnsembleBatchRenorm):
-            module.train(training)
-
-
 class _ReLUFromOutput(torch.autograd.Function):
     """``relu`` whose backward reads its output: ``grad * sign(out)``.
 

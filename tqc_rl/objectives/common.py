@@ -26,7 +26,7 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.sac import compute_rsample_log_prob
 from torchrl.objectives.utils import ValueEstimators, default_value_kwargs
 
-from tqc_rl.modules import set_batch_renorm_training
+from tqc_rl.modules import EnsembleBatchRenorm
 from tqc_rl.objectives.functional import max_td_error
 
 Reduction = Literal["mean", "sum", "none"]
@@ -293,8 +293,8 @@ class MaxEntropyLoss(EnsembleCriticLoss):
 
     As TorchRL's ``SACLoss``, :meth:`qvalue_loss`, :meth:`actor_loss` and :meth:`alpha_loss`
     each return ``(loss, metadata)``; :meth:`forward` composes them in one pass.
-    Subclasses define :meth:`_target` (target atoms and extra diagnostics),
-    :meth:`_critic_loss` (per sample) and :meth:`_actor_value` (the value the actor
+    Subclasses define :meth:`_target` (target atoms from the next state's, and extra
+    diagnostics), :meth:`_critic_loss` (per sample) and :meth:`_actor_value` (the value the actor
     maximises, from the frozen critics' atoms). The actor loss is
     ``alpha * log pi(a|s) - value``; the temperature loss is
     ``-log_alpha * (log pi(a|s) + target_entropy)``.
@@ -360,8 +360,9 @@ class MaxEntropyLoss(EnsembleCriticLoss):
                 raise ValueError(f"{name} must be > 0 or None, got {value}")
         super().__init__(actor_network, qvalue_network, delay_qvalue=delay_qvalue, **options)
         self.crossq = bool(crossq)
-        if crossq:  # eval mode (running statistics) but in the joint forward
-            set_batch_renorm_training(self.qvalue_network, False)
+        self._batch_renorms = [m for m in self.qvalue_network.modules()
+                               if isinstance(m, EnsembleBatchRenorm)]  # fmt: skip
+        self._set_batch_renorm_training(False)  # running statistics but in CrossQ's forward
         self.fixed_alpha = fixed_alpha
         log_alpha = torch.tensor(math.log(alpha_init), device=self._device)
         if fixed_alpha:
@@ -423,37 +424,44 @@ class MaxEntropyLoss(EnsembleCriticLoss):
         next_action, next_log_prob = self._sample_action(next_td)
         return self._critic_atoms(next_td, next_action, self._target_qvalue_params), next_log_prob
 
-    def _target(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
-        """Target atoms ``[*B, K]`` (no gradient) and extra detached diagnostics, from the
-        target critics (with ``crossq``: the critics in the joint forward)."""
-        if self.crossq:
-            _, next_atoms, next_log_prob = self._joint_atoms(tensordict)
-            return self._target_from(tensordict, next_atoms.detach(), next_log_prob)
-        return self._target_from(tensordict, *self._next_value_input(tensordict))
-
-    def _target_from(
+    def _target(
         self, tensordict: TensorDictBase, next_atoms: Tensor, next_log_prob: Tensor
     ) -> tuple[Tensor, dict[str, Tensor]]:
         """Target atoms ``[*B, K]`` for the next state's atoms ``[*B, N, M]`` and
         ``log pi(a'|s')`` ``[*B]``, and extra detached diagnostics."""
         raise NotImplementedError
 
-    def _joint_atoms(self, tensordict: TensorDictBase) -> tuple[Tensor, Tensor, Tensor]:
-        """CrossQ's joint forward: the critics' atoms ``[*B, N, M]`` at ``(s, a)`` and at
-        ``(s', a' ~ pi(s'))`` from one training-mode pass over both batches, and
-        ``log pi(a'|s')`` ``[*B]`` (no gradient). Only this pass runs the critics'
-        batch renormalisations in training mode (their statistics move)."""
+    def _atoms_and_next(
+        self, tensordict: TensorDictBase, current: bool
+    ) -> tuple[Tensor | None, Tensor, Tensor]:
+        """The critics' atoms ``[*B, N, M]`` at ``(s, a)`` (``None`` unless ``current``),
+        the next state's atoms ``[*B, N, M]`` (no gradient) and ``log pi(a'|s')`` ``[*B]``.
+
+        The next atoms are the target critics' at ``(s', a' ~ pi(s'))``, drawn first; with
+        ``crossq`` both come from one training-mode forward over both batches, the only
+        pass in which the critics' batch renormalisations move their statistics.
+        """
+        if not self.crossq:
+            with torch.no_grad():
+                next_atoms, next_log_prob = self._next_value_input(tensordict)
+            params = self.qvalue_network_params
+            atoms = self._critic_atoms(tensordict, None, params) if current else None
+            return atoms, next_atoms, next_log_prob
         next_td = tensordict.get("next")
         with torch.no_grad():
             next_action, next_log_prob = self._sample_action(next_td)
         keys = self.qvalue_network.in_keys
         following = next_td.select(*keys, strict=False).set(self.tensor_keys.action, next_action)
         joint = torch.cat([tensordict.select(*keys, strict=False), following])
-        set_batch_renorm_training(self.qvalue_network, True)
+        self._set_batch_renorm_training(True)
         atoms = self._critic_atoms(joint, None, self.qvalue_network_params)
-        set_batch_renorm_training(self.qvalue_network, False)
+        self._set_batch_renorm_training(False)
         size = tensordict.batch_size[0]
-        return atoms[:size], atoms[size:], next_log_prob
+        return atoms[:size], atoms[size:].detach(), next_log_prob
+
+    def _set_batch_renorm_training(self, training: bool) -> None:
+        for layer in self._batch_renorms:
+            layer.train(training)
 
     def _critic_loss(self, atoms: Tensor, target: Tensor) -> Tensor:
         """Per-sample critic loss ``[*B]`` of atoms ``[*B, N, M]`` against ``[*B, K]``."""
@@ -466,7 +474,8 @@ class MaxEntropyLoss(EnsembleCriticLoss):
     @torch.no_grad()
     def compute_target(self, tensordict: TensorDictBase) -> Tensor:
         """Target atoms ``[*B, K]`` of the critic loss."""
-        return self._target(tensordict)[0]
+        _, next_atoms, next_log_prob = self._atoms_and_next(tensordict, current=False)
+        return self._target(tensordict, next_atoms, next_log_prob)[0]
 
     def qvalue_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
         """Critic loss, reduced, and its metadata (no gradient).
@@ -475,14 +484,9 @@ class MaxEntropyLoss(EnsembleCriticLoss):
         atom|``; :meth:`forward` writes it under ``tensor_keys.priority``), ``q_mean`` (mean
         predicted atom), ``target_mean`` (mean target atom) and the subclass's diagnostics.
         """
-        if self.crossq:
-            atoms, next_atoms, next_log_prob = self._joint_atoms(tensordict)
-            with torch.no_grad():
-                target, diagnostics = self._target_from(tensordict, next_atoms, next_log_prob)
-        else:
-            with torch.no_grad():
-                target, diagnostics = self._target(tensordict)
-            atoms = self._critic_atoms(tensordict, None, self.qvalue_network_params)
+        atoms, next_atoms, next_log_prob = self._atoms_and_next(tensordict, current=True)
+        with torch.no_grad():
+            target, diagnostics = self._target(tensordict, next_atoms, next_log_prob)
         loss = self._reduce(self._critic_loss(atoms, target), tensordict)
         metadata = {
             "td_error": max_td_error(atoms, target),

@@ -99,7 +99,7 @@ class EnsembleSACLoss(MaxEntropyLoss):
             "target_mean",
         ]  # fmt: skip
 
-    def _target_from(
+    def _target(
         self, tensordict: TensorDictBase, next_atoms: Tensor, next_log_prob: Tensor
     ) -> tuple[Tensor, dict[str, Tensor]]:
         """TD(0) target atoms ``[*B, M]`` from the min/max combination of the critics."""

@@ -119,7 +119,7 @@ class TQCLoss(MaxEntropyLoss):
             "q_mean", "target_mean", "dropped_atoms_sorted", "dropped_atoms",
         ]  # fmt: skip
 
-    def _target_from(
+    def _target(
         self, tensordict: TensorDictBase, next_atoms: Tensor, next_log_prob: Tensor
     ) -> tuple[Tensor, dict[str, Tensor]]:
         """Truncated target atoms ``[*B, N * (M - d)]`` and the dropped-atom shares ``[N]``."""

@@ -315,6 +315,11 @@ class Trainer:
         """Whether the next iteration (the one taking env step ``step + 1``) updates."""
         return self.step >= self.config.learning_starts
 
+    @property
+    def acts_at_random(self) -> bool:
+        """Whether the next iteration's actions are uniform (the first ``random_steps``)."""
+        return self.step < self.config.random_steps
+
     def sample_update_batch(self) -> TensorDictBase:
         """A replay batch ``[B]`` for the next update, with the loss's draws.
 
@@ -350,7 +355,7 @@ class Trainer:
         generator: uniform in ``[-1, 1]`` for the first ``random_steps`` env steps, then
         the policy's exploratory action
         (:meth:`~tqc_rl.train.algorithms.Algorithm.exploratory_action`, one forward)."""
-        if self.step < self.config.random_steps:
+        if self.acts_at_random:
             shape = (*state.batch_size, *self.env.action_spec.shape)
             action = torch.rand(shape, device=self.device, generator=self.generator) * 2 - 1
         else:

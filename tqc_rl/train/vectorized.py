@@ -215,7 +215,7 @@ class VectorizedTrainer:
         generator (after its update batch's draws, its single-seed order), then one
         :class:`BatchedPolicy` forward."""
         first = self.trainers[0]
-        if first.step < first.config.random_steps:
+        if first.acts_at_random:
             return [trainer.act(trainer.state) for trainer in self.trainers]
         keys = first.algorithm.policy.in_keys
         observation = torch.stack([t.state.select(*keys) for t in self.trainers]).to(first.device)
