@@ -39,6 +39,15 @@ agent (``env.num_envs=4``: four env steps and four updates per iteration, the sa
 updates per env step; ``--eval-interval``, ``--checkpoint-interval`` and ``--steps``
 multiples of 4).
 
+The sample-efficient comparison (docs/results.md) adds libraries that keep their own
+settings; of the table above only ``--steps`` (and the replay capacity), the evaluation,
+the checkpoints, ``--threads``, ``--device`` and ``--no-compile`` apply to them:
+``tqc_rl_fast`` and ``tqc_rl_crossq`` train the task's ``<task>_fast`` or
+``<task>_crossq`` recipe (recipes/_fast.py; Hopper, Walker2d, HalfCheetah), ``sb3_crossq``
+is sb3-contrib's ``CrossQ`` at its defaults (2x1024 critics, 2x256 actor, 100 random
+steps, policy delay 3) and ``sb3_crossq_256`` the same with 2x256 critics. Every run's
+``gradient_updates`` and ``updates_per_cpu_s`` are in its summary.
+
 Remaining differences:
 
 * sb3 updates after storing a step's transition, before the next action; tqc_rl queues the
@@ -100,7 +109,7 @@ from tqc_rl.recipes._studies import STUDY_ENVIRONMENTS
 from tqc_rl.train.config import apply_overrides, parse_seeds
 from tqc_rl.train.evaluate import EVAL_SEED_OFFSET
 from tqc_rl.train.plotting import read_evaluations
-from tqc_rl.train.recipes import get_recipe
+from tqc_rl.train.recipes import RECIPES, get_recipe
 from tqc_rl.train.rundir import CHECKPOINT_FILE, EVALUATIONS_FILE, METRICS_DIR, SUMMARY_FILE
 
 # the tqc_rl variants: lib -> its overrides on top of the comparison's settings
@@ -109,7 +118,15 @@ TQC_RL_VARIANTS = {
     "tqc_rl_bf16": ["networks.critic_hidden_dtype=bfloat16"],
     "tqc_rl_e4": ["env.num_envs=4"],
 }
-LIBS = ("tqc_rl", "sb3", "tqc_rl_bf16", "tqc_rl_e4")
+# the sample-efficient tqc_rl runs: lib -> the suffix of their recipe (hopper_fast, ...)
+RECIPE_LIBS = {"tqc_rl_fast": "_fast", "tqc_rl_crossq": "_crossq"}
+# sb3-contrib's CrossQ: lib -> its policy_kwargs (sb3_crossq: its defaults, 2x1024 critics)
+SB3_CROSSQ = {
+    "sb3_crossq": {},
+    "sb3_crossq_256": {"net_arch": {"pi": [256, 256], "qf": [256, 256]}},
+}
+SB3_LIBS = ("sb3", *SB3_CROSSQ)
+LIBS = ("tqc_rl", "sb3", "tqc_rl_bf16", "tqc_rl_e4", *RECIPE_LIBS, *SB3_CROSSQ)
 # Table 6: env id -> (tqc_rl recipe, dropped atoms per critic d)
 TASKS = {
     config.env.id: (name, config.loss.top_quantiles_to_drop_per_net)
@@ -240,8 +257,9 @@ def read_timing(run_dir: Path) -> list[tuple[float, float]]:
 
 
 def write_summary(run_dir: Path, lib: str, task: str, seed: int, settings: Settings,
-                  env_steps: int, wall_time: float) -> None:  # fmt: skip
-    """Add the comparison's fields to ``summary.json`` (tqc_rl's own keys are kept)."""
+                  env_steps: int, updates: int, wall_time: float) -> None:  # fmt: skip
+    """Add the comparison's fields to ``summary.json`` (tqc_rl's own keys are kept);
+    ``updates``: the gradient updates of the run."""
     evaluations = read_evaluations(run_dir)
     timing = read_timing(run_dir)[: len(evaluations)]
     eval_time = math.fsum(seconds for seconds, _ in timing)
@@ -253,6 +271,7 @@ def write_summary(run_dir: Path, lib: str, task: str, seed: int, settings: Setti
         task=task,
         seed=seed,
         env_steps=env_steps,
+        gradient_updates=updates,
         evaluations=len(evaluations),
         final_score=float(window.mean()) if len(window) else None,
         wall_time_s=wall_time,
@@ -261,6 +280,7 @@ def write_summary(run_dir: Path, lib: str, task: str, seed: int, settings: Setti
         env_steps_per_s=env_steps / wall_time,
         env_steps_per_s_excl_eval=env_steps / max(wall_time - eval_time, 1e-9),
         env_steps_per_cpu_s=env_steps / cpu_time if cpu_time else None,
+        updates_per_cpu_s=updates / cpu_time if cpu_time else None,
         settings=dataclasses.asdict(settings),
     )
     _write_atomic(run_dir / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n")
@@ -282,37 +302,50 @@ def _crash(step: int, crash_after: int | None) -> None:
 
 
 # --------------------------------------------------------------------------- tqc_rl
+def recipe_of(lib: str, task: str) -> str:
+    """The tqc_rl recipe a run of ``lib`` trains on ``task`` (``hopper``, ``hopper_fast``, ...)."""
+    return TASKS[task][0] + RECIPE_LIBS.get(lib, "")
+
+
 def tqc_rl_config(lib: str, task: str, seed: int, settings: Settings) -> Any:
-    """The paper recipe of ``task`` (its d) with the comparison's settings."""
-    cells = ",".join(map(str, settings.cells))
-    overrides = [
+    """The paper recipe of ``task`` (its d) with the comparison's settings; for
+    :data:`RECIPE_LIBS`, their own recipe with only the run's length, evaluation,
+    checkpoints, threads, device and compilation from ``settings``."""
+    run = [
         f"seed={seed}",
         f"device={settings.device}",
         f"num_threads={settings.threads}",
         f"total_steps={settings.steps}",
-        f"random_steps={settings.random_steps}",
-        f"networks.actor_cells={cells}",
-        f"networks.critic_cells={cells}",
-        f"networks.n_critics={settings.n_critics}",
-        f"networks.n_quantiles={settings.n_quantiles}",
         f"replay.capacity={settings.steps}",
-        f"replay.batch_size={settings.batch_size}",
-        f"optim.actor_lr={settings.lr}",
-        f"optim.critic_lr={settings.lr}",
-        f"optim.alpha_lr={settings.lr}",
-        f"optim.tau={settings.tau}",
         f"optim.compile={settings.compile}",
-        f"loss.gamma={settings.gamma}",
-        "loss.alpha_init=1.0",
-        "loss.target_entropy=none",
         f"eval.interval={settings.eval_interval}",
         f"eval.episodes={settings.eval_episodes}",
         f"eval.final_window={settings.final_window}",
         f"checkpoint.interval={settings.checkpoint_interval}",
         "logging.progress_bar=false",
+    ]
+    recipe = get_recipe(recipe_of(lib, task)).build()[0]
+    if lib in RECIPE_LIBS:
+        return apply_overrides(recipe, run)
+    cells = ",".join(map(str, settings.cells))
+    overrides = [
+        *run,
+        f"random_steps={settings.random_steps}",
+        f"networks.actor_cells={cells}",
+        f"networks.critic_cells={cells}",
+        f"networks.n_critics={settings.n_critics}",
+        f"networks.n_quantiles={settings.n_quantiles}",
+        f"replay.batch_size={settings.batch_size}",
+        f"optim.actor_lr={settings.lr}",
+        f"optim.critic_lr={settings.lr}",
+        f"optim.alpha_lr={settings.lr}",
+        f"optim.tau={settings.tau}",
+        f"loss.gamma={settings.gamma}",
+        "loss.alpha_init=1.0",
+        "loss.target_entropy=none",
         *TQC_RL_VARIANTS[lib],
     ]
-    return apply_overrides(get_recipe(TASKS[task][0]).build()[0], overrides)
+    return apply_overrides(recipe, overrides)
 
 
 def run_tqc_rl(run_dir: Path, lib: str, task: str, seed: int, settings: Settings,
@@ -339,8 +372,9 @@ def run_tqc_rl(run_dir: Path, lib: str, task: str, seed: int, settings: Settings
     if result.status != "completed":
         print(f"tqc_rl run {result.status} at env step {result.step}", flush=True)
         return 128 + (result.signal_number or 0)
-    trainer_summary = _read_json(run_dir / SUMMARY_FILE)
-    write_summary(run_dir, lib, task, seed, settings, result.step, trainer_summary["wall_time_s"])
+    trainer = _read_json(run_dir / SUMMARY_FILE)
+    write_summary(run_dir, lib, task, seed, settings, result.step, trainer["gradient_updates"],
+                  trainer["wall_time_s"])  # fmt: skip
     return 0
 
 
@@ -360,6 +394,22 @@ def _aligned_tqc_class() -> type:
             return super()._sample_action(self.random_steps, *args, **kwargs)
 
     return AlignedTQC
+
+
+def sb3_class(lib: str) -> type:
+    """The sb3-contrib algorithm a run of ``lib`` (one of :data:`SB3_LIBS`) trains."""
+    if lib == "sb3":
+        return _aligned_tqc_class()
+    from sb3_contrib import CrossQ
+
+    return CrossQ
+
+
+def make_sb3_crossq(lib: str, seed: int, settings: Settings, env: Any) -> Any:
+    """sb3-contrib's ``CrossQ`` at its defaults but ``SB3_CROSSQ[lib]``'s policy_kwargs (the
+    replay holds the whole run)."""
+    return sb3_class(lib)("MlpPolicy", env, buffer_size=settings.steps, seed=seed,
+                          device=settings.device, policy_kwargs=SB3_CROSSQ[lib])  # fmt: skip
 
 
 def make_sb3(task: str, seed: int, settings: Settings, env: Any) -> Any:
@@ -452,8 +502,9 @@ def _save_sb3_checkpoint(run_dir: Path, model: Any, state: dict[str, Any]) -> No
             shutil.rmtree(old, ignore_errors=True)
 
 
-def run_sb3(run_dir: Path, task: str, seed: int, settings: Settings,
+def run_sb3(run_dir: Path, lib: str, task: str, seed: int, settings: Settings,
             crash_after: int | None) -> int:  # fmt: skip
+    """Train (or resume) sb3-contrib's TQC (``lib`` sb3) or CrossQ (sb3_crossq)."""
     import gymnasium
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
@@ -463,11 +514,12 @@ def run_sb3(run_dir: Path, task: str, seed: int, settings: Settings,
     checkpoint = _latest_sb3_checkpoint(run_dir)
     if checkpoint is None:
         _fresh_start(run_dir)
-        model = make_sb3(task, seed, settings, env)
+        model = (make_sb3(task, seed, settings, env) if lib == "sb3"
+                 else make_sb3_crossq(lib, seed, settings, env))  # fmt: skip
         state = {"step": 0, "evaluations": [], "wall_time": 0.0, "cpu_time": 0.0}
     else:
         state = json.loads((checkpoint / "state.json").read_text())
-        model = _aligned_tqc_class().load(checkpoint / "model.zip", env=env, device=settings.device)
+        model = sb3_class(lib).load(checkpoint / "model.zip", env=env, device=settings.device)
         model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
         model.set_random_seed(seed + state["step"])
         model._last_obs = None  # learn() starts a fresh episode
@@ -532,7 +584,8 @@ def run_sb3(run_dir: Path, task: str, seed: int, settings: Settings,
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     wall_time = wall_base + time.perf_counter() - started
-    write_summary(run_dir, "sb3", task, seed, settings, model.num_timesteps, wall_time)
+    write_summary(run_dir, lib, task, seed, settings, model.num_timesteps, model._n_updates,
+                  wall_time)  # fmt: skip
     return 0
 
 
@@ -559,8 +612,8 @@ def run_one(lib: str, task: str, seed: int, settings: Settings, out: Path,
     run_dir, code = prepare_run(out, lib, task, seed, settings, settings.steps)
     if code is not None:
         return code
-    if lib == "sb3":
-        return run_sb3(run_dir, task, seed, settings, crash_after)
+    if lib in SB3_LIBS:
+        return run_sb3(run_dir, lib, task, seed, settings, crash_after)
     return run_tqc_rl(run_dir, lib, task, seed, settings, crash_after)
 
 
@@ -642,8 +695,9 @@ def collect(out: Path) -> tuple[list[list[Any]], list[dict[str, Any]]]:
     return evaluation_rows, summaries
 
 
-SUMMARY_NUMBERS = ("env_steps", "wall_time_s", "eval_time_s", "cpu_time_s", "env_steps_per_s",
-                   "env_steps_per_s_excl_eval", "env_steps_per_cpu_s")  # fmt: skip
+SUMMARY_NUMBERS = ("env_steps", "gradient_updates", "wall_time_s", "eval_time_s", "cpu_time_s",
+                   "env_steps_per_s", "env_steps_per_s_excl_eval", "env_steps_per_cpu_s",
+                   "updates_per_cpu_s")  # fmt: skip
 SUMMARY_COLUMNS = ("lib", "task", "seed", "status", "last_step", "evaluations", "final_score",
                    *SUMMARY_NUMBERS)  # fmt: skip
 
@@ -682,17 +736,17 @@ def report(out: Path) -> int:
         return 1
     evaluation_columns = ["lib", "task", "seed", "step", "return_mean", "return_std"]
     groups = write_merged(out, evaluation_columns, evaluation_rows, SUMMARY_COLUMNS, summaries)
-    print(f"{'task':<15} {'lib':<12} {'seeds':>9} {'last step':>10} {'final score':>18} "
-          f"{'steps/s':>8} {'excl eval':>9} {'per CPU s':>9}")  # fmt: skip
+    print(f"{'task':<15} {'lib':<14} {'seeds':>9} {'last step':>10} {'final score':>18} "
+          f"{'steps/s':>8} {'excl eval':>9} {'per CPU s':>9} {'updates/CPU s':>13}")  # fmt: skip
     for (task, lib), rows in sorted(groups.items()):
         finished = sum(row["status"] == "finished" for row in rows)
         last = min(row["last_step"] for row in rows)
         rates = [_mean_std([row[key] for row in rows]).split(" +-")[0]
                  for key in ("env_steps_per_s", "env_steps_per_s_excl_eval",
-                             "env_steps_per_cpu_s")]  # fmt: skip
-        print(f"{task:<15} {lib:<12} {f'{finished}/{len(rows)} done':>9} {last:>10} "
+                             "env_steps_per_cpu_s", "updates_per_cpu_s")]  # fmt: skip
+        print(f"{task:<15} {lib:<14} {f'{finished}/{len(rows)} done':>9} {last:>10} "
               f"{_mean_std([row['final_score'] for row in rows]):>18} "
-              f"{rates[0]:>8} {rates[1]:>9} {rates[2]:>9}")  # fmt: skip
+              f"{rates[0]:>8} {rates[1]:>9} {rates[2]:>9} {rates[3]:>13}")  # fmt: skip
     for task in sorted({row["task"] for row in summaries}):
         plot_task(out, task, [row for row in evaluation_rows if row[1] == task])
     return 0
@@ -819,6 +873,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.random_steps < 0:
         parser.error(f"--random-steps must be >= 0, got {args.random_steps}")
+    for lib in set(args.libs) & set(RECIPE_LIBS):
+        missing = [task for task in args.tasks if recipe_of(lib, task) not in RECIPES]
+        if missing:
+            have = [task for task in TASKS if recipe_of(lib, task) in RECIPES]
+            parser.error(f"--libs {lib} has no recipe for {', '.join(missing)}; "
+                         f"it runs {', '.join(have)}")  # fmt: skip
     settings = Settings(
         steps=args.steps,
         eval_interval=args.eval_interval,

@@ -285,7 +285,6 @@ def make_sb3_contrib(
     """sb3-contrib TQC: ``model.train`` on a replay buffer filled with the same data."""
     import gymnasium as gym
     from sb3_contrib import TQC
-    from stable_baselines3.common.logger import configure
 
     env = gym.make("Hopper-v5")
     model = TQC(
@@ -301,6 +300,15 @@ def make_sb3_contrib(
         device=device,
         seed=0,
     )
+    fill_sb3_replay(model, data)
+    return lambda: model.train(gradient_steps=updates, batch_size=sizes.batch)
+
+
+def fill_sb3_replay(model, data: dict[str, np.ndarray]) -> None:
+    """Fill an sb3 off-policy ``model``'s replay buffer (``buffer_size`` = len(data)) with
+    ``data``, and silence its logger, so that ``model.train`` can run."""
+    from stable_baselines3.common.logger import configure
+
     model.set_logger(configure(folder=None, format_strings=[]))
     buffer, n = model.replay_buffer, len(data["obs"])
     buffer.observations[:, 0] = data["obs"]
@@ -310,7 +318,6 @@ def make_sb3_contrib(
     buffer.dones[:, 0] = data["terminated"][:, 0]
     buffer.full, buffer.pos = True, 0
     assert buffer.size() == n
-    return lambda: model.train(gradient_steps=updates, batch_size=sizes.batch)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -10,7 +10,7 @@ import json
 
 import pytest
 
-from bench.learning import Settings, main, make_sb3, tqc_rl_config
+from bench.learning import Settings, main, make_sb3, make_sb3_crossq, tqc_rl_config
 
 ARGS = [
     "--tasks=Hopper-v5",
@@ -65,11 +65,14 @@ def test_interrupted_runs_resume_then_finished_runs_are_skipped(tmp_path, capsys
     summaries = {row["lib"]: row for row in read_csv(out / "summary.csv")}
     assert list(summaries["sb3"]) == [
         "lib", "task", "seed", "status", "last_step", "evaluations", "final_score",
-        "env_steps", "wall_time_s", "eval_time_s", "cpu_time_s", "env_steps_per_s",
-        "env_steps_per_s_excl_eval", "env_steps_per_cpu_s",
+        "env_steps", "gradient_updates", "wall_time_s", "eval_time_s", "cpu_time_s",
+        "env_steps_per_s", "env_steps_per_s_excl_eval", "env_steps_per_cpu_s",
+        "updates_per_cpu_s",
     ]  # fmt: skip
     for lib, row in summaries.items():
         assert row["status"] == "finished" and row["env_steps"] == "600"
+        # from env step 256 (the batch) on; sb3 also updates after storing step 600
+        assert row["gradient_updates"] == {"tqc_rl": "344", "sb3": "345"}[lib]
         assert float(row["env_steps_per_s"]) > 0 and float(row["env_steps_per_cpu_s"]) > 0
         means = [float(r["return_mean"]) for r in evaluations if r["lib"] == lib]
         assert float(row["final_score"]) == pytest.approx(sum(means) / len(means))
@@ -101,6 +104,7 @@ def test_interrupted_runs_resume_then_finished_runs_are_skipped(tmp_path, capsys
         (["--cells=256,x"], "expected widths"),
         (["--steps=0"], "must be >= 1"),
         (["--random-steps=-1"], "--random-steps must be >= 0"),
+        (["--libs=tqc_rl_fast", "--tasks=Ant-v5"], "tqc_rl_fast has no recipe for Ant-v5"),
     ],
 )
 def test_bad_arguments_give_one_line_and_exit_code_2(argv, message, capsys):
@@ -138,3 +142,44 @@ def test_both_libraries_get_the_same_settings():
     assert model.actor.net_arch == [64, 64]
     assert (model.tau, model.gamma) == (config.optim.tau, config.loss.gamma)
     assert model.learning_rate == config.optim.actor_lr == config.optim.alpha_lr
+
+
+def test_crossq_runs_resume_with_their_own_algorithm(tmp_path):
+    """sb3-contrib's CrossQ at its defaults, killed after its checkpoint, resumes as CrossQ;
+    the CrossQ-style recipe runs beside it (its 5000 random steps: no update in 400)."""
+    out = tmp_path / "runs"
+    args = ["--tasks=Hopper-v5", "--seeds=0", "--libs=sb3_crossq_256,tqc_rl_crossq", "--steps=400",
+            "--eval-interval=100", "--eval-episodes=1", "--checkpoint-interval=200",
+            "--workers=2", f"--out={out}"]  # fmt: skip
+    assert main([*args, "--crash-after=300"]) == 1
+    assert main(args) == 0
+    sb3_dir = out / "sb3_crossq_256" / "Hopper-v5" / "seed0"
+    assert "resumed from" in (sb3_dir / "log.txt").read_text()
+    summaries = {row["lib"]: row for row in read_csv(out / "summary.csv")}
+    assert summaries["sb3_crossq_256"]["gradient_updates"] == "300"  # from env step 101 on
+    assert summaries["tqc_rl_crossq"]["gradient_updates"] == "0"
+    evaluations = read_csv(out / "evaluations.csv")
+    for lib in summaries:
+        assert steps_of(evaluations, lib) == [100, 200, 300, 400]
+
+
+def test_the_sample_efficient_runs_keep_their_recipe():
+    settings = Settings(steps=30_000, eval_interval=500, eval_episodes=3, cells=(64, 64))
+    config = tqc_rl_config("tqc_rl_crossq", "Walker2d-v5", 2, settings)
+    assert (config.recipe, config.seed, config.total_steps) == ("walker2d_crossq", 2, 30_000)
+    assert config.networks.critic_cells == (1024, 1024) and config.loss.crossq
+    assert config.random_steps == 5000 and config.replay.capacity == 30_000
+    assert (config.eval.interval, config.eval.episodes) == (500, 3)
+    fast = tqc_rl_config("tqc_rl_fast", "Hopper-v5", 2, settings)
+    assert fast.recipe == "hopper_fast" and fast.optim.utd == 10
+
+    import gymnasium
+
+    env = gymnasium.make("Hopper-v5")
+    model = make_sb3_crossq("sb3_crossq", 2, settings, env)
+    assert type(model).__name__ == "CrossQ" and model.buffer_size == 30_000
+    assert (model.learning_starts, model.policy_delay, model.batch_size) == (100, 3, 256)
+    assert model.policy.net_arch == {"pi": [256, 256], "qf": [1024, 1024]}
+    narrow = make_sb3_crossq("sb3_crossq_256", 2, settings, env)
+    assert narrow.policy.net_arch == {"pi": [256, 256], "qf": [256, 256]}
+    assert narrow.learning_starts == model.learning_starts and narrow.seed == 2

@@ -47,6 +47,9 @@ def test_recipe_smoke_run(name: str, smoke_runs: dict[str, Path]) -> None:
     means = [float(line.split(",")[1]) for line in evaluations]
     assert summary["final_score"] == pytest.approx(sum(means) / 2)
     assert summary["config"]["networks"]["n_critics"] == recipe_config.networks.n_critics
+    saved = summary["config"]  # the recipe with SMOKE's overrides
+    first_update = max(saved["random_steps"], saved["replay"]["batch_size"])
+    assert summary["gradient_updates"] == max(0, 100 - first_update) * saved["optim"]["utd"]
     assert load_checkpoint(run_dir / CHECKPOINT_FILE)["step"] == 100
     scalars = run_dir / "metrics" / "scalars"
     for metric in ("train/loss_qvalue", "train/alpha", "train/dropped_atoms_sorted",

@@ -305,7 +305,7 @@ class Trainer:
             return self._result("interrupted")
         if self.step >= self.config.total_steps:
             self.save_checkpoint()
-            _write_json(self.run_dir / SUMMARY_FILE, self.record.summary(self.step))
+            _write_json(self.run_dir / SUMMARY_FILE, self.record.summary(self.step, self.updates))
             return self._result("completed")
         self.raise_if_diverged()
         return self._result("paused")

@@ -210,14 +210,15 @@ class RunRecord:
                   if len(row) > column]  # fmt: skip
         return math.fsum(window) / len(window) if window else None
 
-    def summary(self, step: int) -> dict[str, Any]:
-        """The run's ``summary.json`` at env step ``step``."""
+    def summary(self, step: int, updates: int) -> dict[str, Any]:
+        """The run's ``summary.json`` at env step ``step``, after ``updates`` gradient updates."""
         config = self.config
         return {
             "recipe": config.recipe,
             "env_id": config.env.id,
             "seed": config.seed,
             "env_steps": step,
+            "gradient_updates": updates,
             "final_score": self.final_score(),
             "final_success_rate": self.final_success_rate(),
             "final_score_evaluations": len(self.evaluations[-config.eval.final_window :]),
