@@ -12,9 +12,9 @@ Sources:
   (``optim.actor_delay`` = ``optim.utd``).
 * TQC (Kuznetsov et al., 2020): 25 atoms per critic and Table 6's ``d`` per task, kept.
 
-Our choice: UTD 10 instead of DroQ's 20, so that the comparison's 3 seeds x 3 methods x
-2 tasks at 100 000 env steps fit a 2-core CPU (docs/sample_efficient.md); 2x256 actor and
-critics, as DroQ's. A GPU would allow DroQ's UTD 20 at the same wall time.
+Our choice: UTD 10 instead of DroQ's 20, half the compute (on a 2-core CPU a 100 000-step
+run is still about 17 hours of updates: docs/sample_efficient.md); 2x256 actor and
+critics, as DroQ's. A GPU would allow DroQ's UTD 20.
 
 CrossQ (Bhatt et al., 2024, "CrossQ: Batch Normalization in Deep Reinforcement Learning
 for Greater Sample Efficiency and Simplicity"), at sb3-contrib's ``CrossQ`` defaults:
