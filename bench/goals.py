@@ -28,8 +28,10 @@ info says ``is_success``, or ``success`` for the point mazes). One row of the co
   ``PointMaze_UMaze-v3`` has no zoo entry: it gets the ``point_maze`` recipe's settings.
 
 ``--learning-starts`` overrides both sides' warm-up (sb3's ``learning_starts``, tqc_rl's
-``random_steps``), for short tests. Re-running the same command skips finished runs; the
-parent then merges every run on disk into ``<out>/evaluations.csv`` and
+``random_steps``), for short tests; ``--cells`` (hidden widths of the actor and the
+critics) and ``--batch-size`` both sides' sizes, for a budget smaller than the zoo's.
+Re-running the same command skips finished runs; the parent then merges every run on disk
+into ``<out>/evaluations.csv`` and
 ``<out>/summary.csv``, prints the final scores and draws ``<out>/goals_<task>.png``
 (success rate and return against env steps, mean +- std over seeds).
 
@@ -43,7 +45,8 @@ cores share the machine.
 
     python -m bench.goals [--tasks PandaReach-v3,...] [--seeds 0-2] [--libs
         tqc_rl,sb3] [--steps N (default: the zoo's)] [--eval-interval 1000]
-        [--eval-episodes 10] [--final-window 5] [--learning-starts N] [--out DIR]
+        [--eval-episodes 10] [--final-window 5] [--learning-starts N] [--cells 256,256]
+        [--batch-size N] [--out DIR]
         [--workers N] [--threads 1] [--checkpoint-interval 10000] [--plot-only]
 """
 
@@ -66,6 +69,7 @@ import numpy as np
 
 from bench.learning import (
     SETTINGS_FILE,
+    _cells,
     _fresh_start,
     _mean_std,
     _next_multiple,
@@ -151,6 +155,8 @@ class GoalSettings:
     eval_episodes: int = 10
     final_window: int = 5
     learning_starts: int | None = None  # None: the zoo's (sb3) and the recipe's (tqc_rl)
+    cells: tuple[int, ...] | None = None  # the same None: actor and critics' hidden widths
+    batch_size: int | None = None
     # free to change between invocations:
     steps: int | None = None  # None: the zoo entry's n_timesteps
     checkpoint_interval: int = 10_000
@@ -167,7 +173,9 @@ class GoalSettings:
 
     def cli(self) -> list[str]:
         """The command-line options that rebuild these settings."""
-        optional = {"--steps": self.steps, "--learning-starts": self.learning_starts}
+        optional = {"--steps": self.steps, "--learning-starts": self.learning_starts,
+                    "--cells": self.cells and ",".join(map(str, self.cells)),
+                    "--batch-size": self.batch_size}  # fmt: skip
         return [
             *(f"{name}={value}" for name, value in optional.items() if value is not None),
             f"--eval-interval={self.eval_interval}",
@@ -259,6 +267,11 @@ def tqc_rl_command(run_dir: Path, task: str, seed: int, settings: GoalSettings) 
     ]
     if settings.learning_starts is not None:
         overrides.append(f"random_steps={settings.learning_starts}")
+    if settings.cells is not None:
+        cells = ",".join(map(str, settings.cells))
+        overrides += [f"networks.actor_cells={cells}", f"networks.critic_cells={cells}"]
+    if settings.batch_size is not None:
+        overrides.append(f"replay.batch_size={settings.batch_size}")
     return [*train, TASKS[task][0], *overrides]
 
 
@@ -315,6 +328,10 @@ def make_sb3_goal(task: str, seed: int, settings: GoalSettings, env: Any) -> Any
     kwargs["buffer_size"] = min(kwargs["buffer_size"], settings.steps_for(task))
     if settings.learning_starts is not None:
         kwargs["learning_starts"] = settings.learning_starts
+    if settings.cells is not None:
+        kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], "net_arch": list(settings.cells)}
+    if settings.batch_size is not None:
+        kwargs["batch_size"] = settings.batch_size
     return TQC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer, seed=seed,
                device="cpu", **kwargs)  # fmt: skip
 
@@ -463,6 +480,8 @@ def build_parser() -> argparse.ArgumentParser:
                              steps_help="default: the zoo entry's n_timesteps")  # fmt: skip
     add("--final-window", type=_positive, default=default.final_window)
     add("--learning-starts", type=_positive, default=None, help="default: zoo's / recipe's")
+    add("--cells", type=_cells, default=None, help="both sides (default: zoo's / recipe's)")
+    add("--batch-size", type=_positive, default=None, help="both sides (default: zoo's / recipe's)")
     return parser
 
 

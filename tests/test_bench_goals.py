@@ -82,6 +82,10 @@ def test_sb3_gets_the_zoo_settings_of_the_task():
     assert (model.learning_starts, model.buffer_size, model.tau) == (1000, 20_000, 0.005)
     assert model.critic.n_critics == 1 and model.actor.net_arch == [64, 64]
     assert model.ent_coef == "auto" and model.top_quantiles_to_drop_per_net == 2
+    smaller = GoalSettings(steps=20_000, cells=(32, 32), batch_size=64)
+    model = make_sb3_goal("PandaReach-v3", 0, smaller, env)
+    assert model.actor.net_arch == [32, 32] and model.batch_size == 64
+    assert model.critic.n_critics == 1  # the rest of the zoo entry stays
 
 
 def test_the_tqc_rl_command_starts_or_resumes_the_recipe(tmp_path):
@@ -90,6 +94,13 @@ def test_the_tqc_rl_command_starts_or_resumes_the_recipe(tmp_path):
     assert command[-15:-11] == ["-m", "tqc_rl.cli", "train", "fetch_reach"]
     assert {"seed=3", "total_steps=900", "eval.interval=500", "eval.episodes=4",
             "random_steps=50", f"logging.root={tmp_path / 'train'}"} <= set(command)  # fmt: skip
+    assert not any("cells" in item or "batch_size" in item for item in command)  # the recipe's
+    smaller = GoalSettings(cells=(32, 32), batch_size=64)
+    assert {
+        "networks.actor_cells=32,32",
+        "networks.critic_cells=32,32",
+        "replay.batch_size=64",
+    } <= set(tqc_rl_command(tmp_path, "FetchReach-v4", 3, smaller))
     previous = tmp_path / "train" / "fetch_reach" / "20260101-000000-seed3"
     (previous / "checkpoints").mkdir(parents=True)
     (previous / "config.yaml").write_text("{}")
