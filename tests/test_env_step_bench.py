@@ -1,0 +1,25 @@
+"""bench/env_step.py: both paths step the env; the report's arithmetic."""
+
+import json
+
+import pytest
+
+from bench.env_step import main
+
+
+def test_both_paths_step_and_the_overhead_is_their_difference(capsys):
+    assert main(["--tasks=Hopper-v5,FetchReach-v4", "--rounds=1", "--steps=30", "--json"]) == 0
+    results = json.loads(capsys.readouterr().out)
+    assert list(results) == ["Hopper-v5", "FetchReach-v4"]
+    for row in results.values():
+        assert row["gymnasium_us"] > 0 and row["torchrl_us"] > 0
+        assert row["overhead_us"] == pytest.approx(row["torchrl_us"] - row["gymnasium_us"])
+        assert row["ratio"] == pytest.approx(row["torchrl_us"] / row["gymnasium_us"])
+
+
+def test_an_unknown_task_is_one_line_and_exit_code_2(capsys):
+    with pytest.raises(SystemExit) as raised:
+        main(["--tasks=Pendulum-v1"])
+    assert raised.value.code == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "unknown task Pendulum-v1" in error
