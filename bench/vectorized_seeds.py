@@ -1,10 +1,10 @@
 """Total env steps/s of S seeds: one vectorized process against S separate processes.
 
-Issue 16's CPU target: S = 8 seeds with small networks (actor and N = 2 critics of 2x256,
-M = 25, batch 256) on Hopper-v5, one env step and one update per iteration per seed. Each
-contender builds its runs, steps them past the start of the updates (``--warmup`` env steps,
-updates from step 256), waits at a barrier with the others, then times ``--steps`` env steps
-per seed. Contenders:
+The CPU target: S = 8 seeds with small networks (actor and N = 2 critics of 2x256, or
+``--cells``, M = 25, batch 256) on Hopper-v5, one env step and one update per iteration per
+seed. Each contender builds its runs, steps them past the start of the updates
+(``--warmup`` env steps, updates from step 256), waits at a barrier with the others, then
+times ``--steps`` env steps per seed. Contenders:
 
 * ``vectorized``: one process, ``tqc_rl.train.vectorized.VectorizedTrainer`` over the S
   seeds, ``--threads`` torch threads;
@@ -20,7 +20,8 @@ Total env steps/s = seeds x steps / (last end - first start). Rounds alternate t
 contenders (machine noise hits all alike); the median over rounds is printed. Evaluation
 and checkpoints are off. Not a test.
 
-    python -m bench.vectorized_seeds [--seeds 8] [--steps 200] [--rounds 3] [--compile] [--json]
+    python -m bench.vectorized_seeds [--seeds 8] [--steps 200] [--rounds 3] [--compile]
+        [--cells 256,256] [--json]
 """
 
 from __future__ import annotations
@@ -41,15 +42,18 @@ from tqc_rl.train.recipes import get_recipe
 from tqc_rl.train.vectorized import VectorizedTrainer
 
 LEARNING_STARTS = 256
-SMALL = ["networks.actor_cells=256,256", "networks.critic_cells=256,256", "networks.n_critics=2"]
+SMALL = "256,256"  # the actor's and the N = 2 critics' hidden widths (``--cells``)
 
 
-def seed_config(seed: int, root: str, total: int, compile: bool) -> TrainConfig:
+def seed_config(seed: int, root: str, total: int, compile: bool,
+                cells: str = SMALL) -> TrainConfig:  # fmt: skip
     never = 10**9
     return apply_overrides(
         get_recipe("hopper").build()[0],
         [
-            *SMALL,
+            f"networks.actor_cells={cells}",
+            f"networks.critic_cells={cells}",
+            "networks.n_critics=2",
             f"seed={seed}",
             f"random_steps={LEARNING_STARTS}",
             f"total_steps={total + 1}",  # never reached: no final checkpoint in the timing
@@ -67,7 +71,7 @@ def _worker(seeds: Sequence[int], threads: int, args: argparse.Namespace, barrie
     torch.set_num_threads(threads)
     with tempfile.TemporaryDirectory() as root:
         total = args.warmup + args.steps
-        configs = [seed_config(seed, root, total, args.compile) for seed in seeds]
+        configs = [seed_config(seed, root, total, args.compile, args.cells) for seed in seeds]
         for config in configs:
             config.num_threads = threads
         trainer = VectorizedTrainer(configs) if len(seeds) > 1 else Trainer(configs[0])
@@ -109,6 +113,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=2, help="threads of the vectorized run")
     parser.add_argument("--cores", type=int, default=2, help="processes of the pairs contender")
     parser.add_argument("--compile", action="store_true", help="optim.compile=true for all")
+    parser.add_argument("--cells", default=SMALL, help="hidden widths, e.g. 64,64 (all)")
     parser.add_argument("--json", action="store_true", help="print one JSON line")
     args = parser.parse_args(argv)
     if args.warmup <= LEARNING_STARTS:
@@ -130,6 +135,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     best_vectorized = max(medians["vectorized"], medians["vectorized_per_core"])
     result = {
         "seeds": args.seeds,
+        "cells": args.cells,
         "compile": args.compile,
         "env_steps_per_s": medians,
         "rounds": rates,
