@@ -9,7 +9,9 @@ For each task, interleaved round by round (medians over rounds), one torch threa
   loop builds (:func:`~tqc_rl.goals.env.make_any_env`: the observation transforms, step
   counter, episode return and, for a goal task, the goal entries and success flag).
 
-Both take the same uniform random actions, drawn beforehand.
+Both take the same uniform random actions in ``[-1, 1]``, drawn beforehand; the Gymnasium
+path gets them scaled to the env's bounds as the TorchRL env scales them
+(:func:`~tqc_rl.train.env.scale_unit_action`).
 
     python -m bench.env_step [--tasks Hopper-v5,FetchReach-v4] [--rounds 5] [--steps 500]
         [--json]
@@ -23,22 +25,25 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 
-import numpy as np
 import torch
 
 from bench.learning import _choices, _Parser, _positive
 from tqc_rl.goals import register_goal_envs
 from tqc_rl.goals.env import make_any_env
+from tqc_rl.train.env import scale_unit_action
 
 TASKS = ("Hopper-v5", "HalfCheetah-v5", "FetchReach-v4", "PandaReach-v3", "FetchPush-v4")
 
 
-def gymnasium_steps(task: str, actions: np.ndarray) -> Callable[[], None]:
-    """``len(actions)`` steps of the plain Gymnasium env."""
+def gymnasium_steps(task: str, actions: torch.Tensor) -> Callable[[], None]:
+    """``len(actions)`` steps of the plain Gymnasium env, ``actions`` ``[T, A]`` in
+    ``[-1, 1]`` scaled to its bounds."""
     import gymnasium
 
     env = gymnasium.make(task)
     env.reset(seed=0)
+    low, high = (torch.as_tensor(bound) for bound in (env.action_space.low, env.action_space.high))
+    actions = scale_unit_action(actions, low, high).numpy().astype(env.action_space.dtype)
 
     def run() -> None:
         for action in actions:
@@ -49,17 +54,14 @@ def gymnasium_steps(task: str, actions: np.ndarray) -> Callable[[], None]:
     return run
 
 
-def torchrl_steps(task: str, actions: np.ndarray) -> Callable[[], None]:
+def torchrl_steps(task: str, actions: torch.Tensor) -> Callable[[], None]:
     """``len(actions)`` steps of the project's TorchRL env, as the training loop steps it
-    (actions in ``[-1, 1]``, which the env scales to its bounds)."""
+    (``actions`` ``[T, A]`` in ``[-1, 1]``, which the env scales to its bounds)."""
     env = make_any_env(task, seed=0)
-    low, high = env.base_env.action_spec.space.low, env.base_env.action_spec.space.high
-    unit = [torch.as_tensor(2 * (a - low.numpy()) / (high - low).numpy() - 1, dtype=torch.float32)
-            for a in actions]  # fmt: skip
     state = [env.reset()]
 
     def run() -> None:
-        for action in unit:
+        for action in actions:
             _, state[0] = env.step_and_maybe_reset(state[0].set("action", action))
 
     return run
@@ -68,13 +70,13 @@ def torchrl_steps(task: str, actions: np.ndarray) -> Callable[[], None]:
 def measure(tasks: Sequence[str], rounds: int, steps: int) -> dict[str, dict[str, float]]:
     """Per task: microseconds per step of each path (median over rounds) and their ratio."""
     register_goal_envs()
-    import gymnasium
-
+    generator = torch.Generator().manual_seed(0)
     contenders = {}
     for task in tasks:
-        space = gymnasium.make(task).action_space
-        space.seed(0)
-        actions = np.stack([space.sample() for _ in range(steps)])
+        probe = make_any_env(task, seed=0)
+        dim = probe.action_spec.shape[-1]
+        probe.close()
+        actions = torch.rand(steps, dim, generator=generator) * 2 - 1
         contenders[task] = {"gymnasium": gymnasium_steps(task, actions),
                             "torchrl": torchrl_steps(task, actions)}  # fmt: skip
     times: dict[str, dict[str, list[float]]] = {

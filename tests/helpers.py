@@ -1,9 +1,11 @@
-"""What several test modules share: random transition batches and the overrides of tiny runs."""
+"""What several test modules share: random transition batches, the overrides of tiny runs,
+and the check that a command-line parser refuses bad input in one line."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
+import pytest
 import torch
 from tensordict import TensorDict
 
@@ -70,3 +72,14 @@ def outputs_from_one_seed(losses: Sequence[torch.nn.Module], batch: TensorDict, 
         torch.manual_seed(seed)
         outputs.append(loss(batch.clone()))
     return outputs
+
+
+def assert_refused(main: Callable[[list[str]], object], argv: list[str], message: str,
+                   capsys: pytest.CaptureFixture) -> None:  # fmt: skip
+    """``main(argv)`` (an argparse command) exits with code 2 and one line on stderr that
+    holds ``message``."""
+    with pytest.raises(SystemExit) as raised:
+        main(argv)
+    assert raised.value.code == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and message in error

@@ -9,6 +9,7 @@ import csv
 import json
 
 import pytest
+from helpers import assert_refused
 
 from bench.learning import Settings, main, make_sb3, make_sb3_crossq, tqc_rl_config
 
@@ -108,11 +109,7 @@ def test_interrupted_runs_resume_then_finished_runs_are_skipped(tmp_path, capsys
     ],
 )
 def test_bad_arguments_give_one_line_and_exit_code_2(argv, message, capsys):
-    with pytest.raises(SystemExit) as raised:
-        main(argv)
-    assert raised.value.code == 2
-    error = capsys.readouterr().err
-    assert error.count("\n") == 1 and message in error
+    assert_refused(main, argv, message, capsys)
 
 
 def test_both_libraries_get_the_same_settings():

@@ -3,6 +3,7 @@
 import json
 
 import pytest
+from helpers import assert_refused
 
 from bench.efficient_cost import main
 
@@ -27,8 +28,4 @@ def test_each_method_updates_and_counts_the_updates_of_a_run(capsys):
                                            (["--updates=0"], "must be >= 1"),
                                            (["--warmup=-1"], "must be >= 0")])  # fmt: skip
 def test_bad_arguments_give_one_line_and_exit_code_2(argv, message, capsys):
-    with pytest.raises(SystemExit) as raised:
-        main(argv)
-    assert raised.value.code == 2
-    error = capsys.readouterr().err
-    assert error.count("\n") == 1 and message in error
+    assert_refused(main, argv, message, capsys)

@@ -3,6 +3,7 @@
 import json
 
 import pytest
+from helpers import assert_refused
 
 from bench.env_step import main
 
@@ -18,8 +19,4 @@ def test_both_paths_step_and_the_overhead_is_their_difference(capsys):
 
 
 def test_an_unknown_task_is_one_line_and_exit_code_2(capsys):
-    with pytest.raises(SystemExit) as raised:
-        main(["--tasks=Pendulum-v1"])
-    assert raised.value.code == 2
-    error = capsys.readouterr().err
-    assert error.count("\n") == 1 and "unknown task Pendulum-v1" in error
+    assert_refused(main, ["--tasks=Pendulum-v1"], "unknown task Pendulum-v1", capsys)
