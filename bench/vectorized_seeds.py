@@ -17,8 +17,8 @@ times ``--steps`` env steps per seed. Contenders:
   taking S / cores rounds.
 
 Total env steps/s = seeds x steps / (last end - first start). Rounds alternate the
-contenders (machine noise hits all alike); the median over rounds is printed. Evaluation
-and checkpoints are off. Not a test.
+contenders (machine noise hits all alike); each measurement goes to stderr as it ends, the
+median over rounds to stdout at the end. Evaluation and checkpoints are off. Not a test.
 
     python -m bench.vectorized_seeds [--seeds 8] [--steps 200] [--rounds 3] [--compile]
         [--cells 256,256] [--json]
@@ -30,6 +30,7 @@ import argparse
 import json
 import multiprocessing as mp
 import statistics
+import sys
 import tempfile
 import time
 from collections.abc import Sequence
@@ -127,9 +128,12 @@ def main(argv: Sequence[str] | None = None) -> None:
         "pairs": [([seed], 1) for seed in seeds[: args.cores]],
     }
     rates: dict[str, list[float]] = {name: [] for name in contenders}
-    for _ in range(args.rounds):
+    for round_index in range(args.rounds):
         for name, groups in contenders.items():
             rates[name].append(measure(groups, args))
+            # as each finishes, so that a run stopped early still shows what it measured
+            print(f"round {round_index + 1} {name}: {rates[name][-1]:.1f} env steps/s",
+                  file=sys.stderr, flush=True)  # fmt: skip
     medians = {name: statistics.median(values) for name, values in rates.items()}
     best_separate = max(medians["processes"], medians["pairs"])
     best_vectorized = max(medians["vectorized"], medians["vectorized_per_core"])
