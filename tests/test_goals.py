@@ -298,6 +298,42 @@ needs_panda = pytest.mark.skipif(
 )
 
 
+needs_robotics = pytest.mark.skipif(
+    importlib.util.find_spec("gymnasium_robotics") is None,
+    reason="gymnasium-robotics is not installed (pip install tqc-rl[robotics])",
+)
+
+
+@needs_robotics
+@pytest.mark.parametrize("env_id, sparse", [("FetchReach-v4", True), ("FetchReachDense-v4", False)])
+def test_fetch_rewards_on_device_equal_compute_reward(env_id: str, sparse: bool):
+    from tqc_rl.goals import goal_reward_fn, goal_terminated_fn, make_goal_env
+    from tqc_rl.goals.env import _sparse_reward_threshold, env_reward_fn
+
+    env = make_goal_env(env_id, seed=0)
+    try:
+        # the sparse task gets the on-device threshold reward, the dense one its own
+        assert _sparse_reward_threshold(env) == (0.05 if sparse else None)
+        assert goal_terminated_fn(env) is None  # the Fetch tasks never terminate
+        torch.manual_seed(0)
+        rollout = env.rollout(100, break_when_any_done=False)
+        achieved, desired = rollout["next", "achieved_goal"], rollout["next", "desired_goal"]
+        # (a dense reward is the env's, computed there from its float64 goals)
+        reward = goal_reward_fn(env)(achieved, desired)
+        torch.testing.assert_close(
+            reward, rollout["next", "reward"], rtol=0, atol=0 if sparse else 1e-6
+        )
+        if sparse:  # the on-device reward equals the env's compute_reward on other goals
+            goals = desired[torch.randperm(100, generator=torch.Generator().manual_seed(0))]
+            goals[:10] = achieved[:10] + 0.02  # within the 0.05 threshold
+            goals[10:20] = achieved[10:20] + 0.03  # beyond it (0.052)
+            rewards = goal_reward_fn(env)(achieved, goals)
+            assert torch.equal(rewards, env_reward_fn(env)(achieved, goals))
+            assert (rewards[:10] == 0).all() and (rewards[10:20] == -1).all()
+    finally:
+        env.close()
+
+
 @needs_panda
 def test_goal_env_on_panda_reach():
     from tensordict.nn import TensorDictSequential

@@ -208,12 +208,30 @@ def distance_threshold_reward(threshold: float) -> RewardFn:
     return reward
 
 
+# gymnasium-robotics' Fetch tasks: their compute_reward, where this module defines it
+FETCH_REWARD_MODULE = "gymnasium_robotics.envs.fetch.fetch_env"
+
+
+def _sparse_reward_threshold(env: TransformedEnv) -> float | None:
+    """The ``distance_threshold`` of an env whose sparse reward is ``-(||achieved -
+    desired|| > threshold)``: a panda-gym task's, or a Fetch task's (its ``compute_reward``
+    gymnasium-robotics' own); ``None`` for any other env or a dense reward."""
+    unwrapped = _gym_env(env).unwrapped
+    task = getattr(unwrapped, "task", None)
+    if getattr(task, "reward_type", None) == "sparse":  # panda-gym
+        return float(task.distance_threshold)
+    fetch = type(unwrapped).compute_reward.__module__ == FETCH_REWARD_MODULE
+    if fetch and getattr(unwrapped, "reward_type", None) == "sparse":
+        return float(unwrapped.distance_threshold)
+    return None
+
+
 def goal_reward_fn(env: TransformedEnv) -> RewardFn:
-    """:func:`distance_threshold_reward` for a sparse panda-gym task (its
+    """:func:`distance_threshold_reward` for a sparse panda-gym or Fetch task (its
     ``distance_threshold``), else :func:`env_reward_fn`."""
-    task = getattr(_gym_env(env).unwrapped, "task", None)
-    if getattr(task, "reward_type", None) == "sparse":
-        return distance_threshold_reward(float(task.distance_threshold))
+    threshold = _sparse_reward_threshold(env)
+    if threshold is not None:
+        return distance_threshold_reward(threshold)
     return env_reward_fn(env)
 
 
