@@ -174,15 +174,21 @@ def test_interleaved_envs_find_the_goals_of_each_env_alone(strategy, capacity):
         assert torch.equal(together[lane::2], 2 * alone + lane), lane
 
 
+def reached_fn(achieved_goal, desired_goal):
+    return reward_fn(achieved_goal, desired_goal) == 0
+
+
+@pytest.mark.parametrize("terminated_fn", [None, reached_fn])
 @pytest.mark.parametrize("strategy", ["future", "final", "episode"])
-def test_compiled_goal_search_equals_eager(strategy):
+def test_compiled_relabelling_equals_eager(strategy, terminated_fn):
     buffer, _ = hand_made_buffer([3, 5, 1, 4, 2], 11, last_running=True)
     batch, _ = every_slot(buffer)
     outs = []
     for compile in (False, True):
         relabeller = HindsightRelabeller(
-            reward_fn, GOAL, max_episode_steps=5, strategy=strategy, compile=compile
-        )
+            reward_fn, GOAL, max_episode_steps=5, strategy=strategy,
+            terminated_fn=terminated_fn, compile=compile,
+        )  # fmt: skip
         outs.append(relabeller.relabel(batch.clone(), buffer, torch.Generator().manual_seed(3)))
     assert (outs[0] == outs[1]).all()
 

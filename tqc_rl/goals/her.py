@@ -72,9 +72,9 @@ class HindsightRelabeller:
             relabelled transition's ``terminated`` (and ``done``) are recomputed with it,
             so that the critics do not bootstrap past a reached hindsight goal (nor stop
             at the original goal). ``None`` (default): they are kept as stored.
-        compile: find the goals' slots (:func:`goal_sources`, the episode-bound search)
-            through ``torch.compile``: the same numbers, one fused kernel instead of a few
-            dozen small ones.
+        compile: compute the relabelled entries (:func:`relabelled`: the episode-bound
+            search, the goals, rewards and terminations) through ``torch.compile``: the
+            same numbers, a few fused kernels instead of a few dozen small operations.
         num_envs: E, the envs whose transitions the buffer interleaves (see the module
             docstring; the buffer's capacity must be a multiple of it).
     """
@@ -152,7 +152,6 @@ class HindsightRelabeller:
         index = batch["index"].to(device).long()
         size = index.shape[0]
         draws = torch.rand(2, size, generator=generator, device=generator.device).to(device)
-        relabel = draws[0] < self.her_ratio
         step_count = data.get("step_count").reshape(capacity)
         if capacity % self.num_envs:
             raise ValueError(
@@ -160,26 +159,69 @@ class HindsightRelabeller:
                 f"got {capacity}"
             )
         horizon = min(self.max_episode_steps, capacity // self.num_envs - 1)
-        sources = _compiled_goal_sources if self.compile else goal_sources
-        writes = torch.tensor(writes, device=device)
-        source = sources(step_count, index, writes, draws[1], capacity, horizon, self.strategy,
-                         self.num_envs)  # fmt: skip
-        goal = data.get(("next", "achieved_goal"))[source].to(batch.device)
-        achieved = batch.get(("next", "achieved_goal"))
-        mask = relabel.to(batch.device).unsqueeze(-1)
-        for key in ("observation", ("next", "observation")):  # the batch's own copies
-            old_goal = batch.get(key)[..., -self.goal_dim :]
-            old_goal.copy_(torch.where(mask, goal.to(old_goal.dtype), old_goal))
-        reward = batch.get(("next", "reward"))
-        new_reward = self.reward_fn(achieved, goal).to(reward.dtype).reshape(reward.shape)
-        batch.set(("next", "reward"), torch.where(mask, new_reward, reward))
-        if self.terminated_fn is not None:
-            terminated = batch.get(("next", "terminated"))
-            reached = self.terminated_fn(achieved, goal).reshape(terminated.shape)
-            terminated = torch.where(mask, reached, terminated)
+        entries = _compiled_relabelled if self.compile else relabelled
+        goal_key, reward_key = ("next", "achieved_goal"), ("next", "reward")
+        # the goal parts of the batch's own observation tensors, overwritten below
+        goal_parts = [batch.get(key)[..., -self.goal_dim :]
+                      for key in ("observation", ("next", "observation"))]  # fmt: skip
+        terminated = batch.get(("next", "terminated")) if self.terminated_fn is not None else None
+        goals, next_goals, reward, terminated = entries(
+            step_count, data.get(goal_key), index, torch.tensor(writes, device=device), draws,
+            *goal_parts, batch.get(goal_key), batch.get(reward_key), terminated,
+            capacity=capacity, horizon=horizon, strategy=self.strategy, stride=self.num_envs,
+            her_ratio=self.her_ratio, reward_fn=self.reward_fn, terminated_fn=self.terminated_fn,
+        )  # fmt: skip
+        for part, new in zip(goal_parts, (goals, next_goals)):
+            part.copy_(new)
+        batch.set(reward_key, reward)
+        if terminated is not None:
             batch.set(("next", "terminated"), terminated)
             batch.set(("next", "done"), terminated | batch.get(("next", "truncated")))
         return batch
+
+
+def relabelled(
+    step_count: Tensor,
+    stored_goals: Tensor,
+    index: Tensor,
+    writes: Tensor,
+    draws: Tensor,
+    goals: Tensor,
+    next_goals: Tensor,
+    achieved: Tensor,
+    reward: Tensor,
+    terminated: Tensor | None,
+    *,
+    capacity: int,
+    horizon: int,
+    strategy: str,
+    stride: int,
+    her_ratio: float,
+    reward_fn: RewardFn,
+    terminated_fn: TerminatedFn | None,
+) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+    """The relabelled entries of a batch ``[B]``: its goals ``[B, G]`` (of
+    ``observation`` and ``("next", "observation")``), ``reward`` ``[B, 1]`` and, with
+    ``terminated_fn``, ``terminated`` ``[B, 1]``; each transition's own where
+    ``draws[0] >= her_ratio``, else those of the goal :func:`goal_sources` finds with
+    ``draws[1]`` in ``stored_goals`` ``[capacity, G]`` (the storage's achieved goals).
+
+    ``achieved`` ``[B, G]`` are the batch's achieved goals, ``terminated`` its flags
+    (``None`` without ``terminated_fn``); the rest as in
+    :func:`goal_sources`. Nothing is written: :meth:`HindsightRelabeller.relabel` writes.
+    """
+    mask = (draws[0] < her_ratio).to(goals.device).unsqueeze(-1)
+    source = goal_sources(step_count, index, writes, draws[1], capacity, horizon, strategy,
+                          stride)  # fmt: skip
+    goal = stored_goals[source].to(goals.device)
+    goals = torch.where(mask, goal.to(goals.dtype), goals)
+    next_goals = torch.where(mask, goal.to(next_goals.dtype), next_goals)
+    new_reward = reward_fn(achieved, goal).to(reward.dtype).reshape(reward.shape)
+    reward = torch.where(mask, new_reward, reward)
+    if terminated_fn is not None:
+        reached = terminated_fn(achieved, goal).reshape(terminated.shape)
+        terminated = torch.where(mask, reached, terminated)
+    return goals, next_goals, reward, terminated
 
 
 def goal_sources(
@@ -222,7 +264,7 @@ def goal_sources(
     return _wrap(index + offset * stride, capacity)
 
 
-_compiled_goal_sources = torch.compile(goal_sources, dynamic=False)
+_compiled_relabelled = torch.compile(relabelled, dynamic=False)
 
 
 def _wrap(slot: Tensor, capacity: int) -> Tensor:
