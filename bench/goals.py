@@ -31,9 +31,9 @@ info says ``is_success``, or ``success`` for the point mazes). One row of the co
 ``random_steps``), for short tests; ``--cells`` (hidden widths of the actor and the
 critics) and ``--batch-size`` both sides' sizes, for a budget smaller than the zoo's.
 Re-running the same command skips finished runs; the parent then merges every run on disk
-into ``<out>/evaluations.csv`` and
-``<out>/summary.csv``, prints the final scores and draws ``<out>/goals_<task>.png``
-(success rate and return against env steps, mean +- std over seeds).
+into ``<out>/evaluations.csv`` and ``<out>/summary.csv``, prints the final scores and draws
+``<out>/goals_<task>.png`` (success rate and return against env steps, mean +- std over
+seeds).
 
 Per run (``summary.json``, ``summary.csv``): ``final_success`` and ``final_return``, the
 means of the last ``--final-window`` evaluations; ``wall_time_s``, the training loop's
