@@ -1,15 +1,18 @@
 """What one training env step costs through the project's TorchRL env, against the same
-Gymnasium env stepped directly: the per-step overhead the loop pays for TorchRL.
+Gymnasium env stepped directly: the per-step overhead the loop pays for its tensordicts.
 
 For each task, interleaved round by round (medians over rounds), one torch thread:
 
 * ``gymnasium``: ``env.step(action)`` of ``gymnasium.make(task)``, a reset at each
   episode's end;
-* ``torchrl``: the loop's path, ``env.step_and_maybe_reset(tensordict)`` of the env the
-  loop builds (:func:`~tqc_rl.goals.env.make_any_env`: the observation transforms, step
-  counter, episode return and, for a goal task, the goal entries and success flag).
+* ``torchrl``: ``env.step_and_maybe_reset(tensordict)`` of the env the loop builds
+  (:func:`~tqc_rl.goals.env.make_any_env`: the observation transforms, step counter,
+  episode return and, for a goal task, the goal entries and success flag, with the
+  loop's :class:`~tqc_rl.train.env.EpisodeReplay`);
+* ``stepper``: the loop's path, the same env's
+  :class:`~tqc_rl.train.gym_step.GymStepper` (the same transitions).
 
-Both take the same uniform random actions in ``[-1, 1]``, drawn beforehand; the Gymnasium
+All take the same uniform random actions in ``[-1, 1]``, drawn beforehand; the Gymnasium
 path gets them scaled to the env's bounds as the TorchRL env scales them
 (:func:`~tqc_rl.train.env.scale_unit_action`).
 
@@ -30,8 +33,10 @@ import torch
 from bench.learning import _choices, _Parser, _positive
 from tqc_rl.goals import register_goal_envs
 from tqc_rl.goals.env import make_any_env
-from tqc_rl.train.env import scale_unit_action
+from tqc_rl.train.env import EpisodeReplay, scale_unit_action
+from tqc_rl.train.gym_step import gym_stepper
 
+TRAINING_PATHS = ("torchrl", "stepper")
 TASKS = ("Hopper-v5", "HalfCheetah-v5", "FetchReach-v4", "PandaReach-v3", "FetchPush-v4")
 
 
@@ -54,21 +59,26 @@ def gymnasium_steps(task: str, actions: torch.Tensor) -> Callable[[], None]:
     return run
 
 
-def torchrl_steps(task: str, actions: torch.Tensor) -> Callable[[], None]:
-    """``len(actions)`` steps of the project's TorchRL env, as the training loop steps it
-    (``actions`` ``[T, A]`` in ``[-1, 1]``, which the env scales to its bounds)."""
+def training_steps(task: str, actions: torch.Tensor, stepper: bool) -> Callable[[], None]:
+    """``len(actions)`` steps of the project's training env (``actions`` ``[T, A]`` in
+    ``[-1, 1]``, which the env scales to its bounds): through TorchRL's
+    ``step_and_maybe_reset``, or with ``stepper`` through its
+    :class:`~tqc_rl.train.gym_step.GymStepper`."""
     env = make_any_env(task, seed=0)
+    env.append_transform(EpisodeReplay())
+    step = gym_stepper(env) if stepper else env
     state = [env.reset()]
 
     def run() -> None:
         for action in actions:
-            _, state[0] = env.step_and_maybe_reset(state[0].set("action", action))
+            _, state[0] = step.step_and_maybe_reset(state[0].set("action", action))
 
     return run
 
 
 def measure(tasks: Sequence[str], rounds: int, steps: int) -> dict[str, dict[str, float]]:
-    """Per task: microseconds per step of each path (median over rounds) and their ratio."""
+    """Per task: microseconds per step of each path (median over rounds), and each
+    training path's overhead over the Gymnasium step and ratio to it."""
     register_goal_envs()
     generator = torch.Generator().manual_seed(0)
     contenders = {}
@@ -77,8 +87,11 @@ def measure(tasks: Sequence[str], rounds: int, steps: int) -> dict[str, dict[str
         dim = probe.action_spec.shape[-1]
         probe.close()
         actions = torch.rand(steps, dim, generator=generator) * 2 - 1
-        contenders[task] = {"gymnasium": gymnasium_steps(task, actions),
-                            "torchrl": torchrl_steps(task, actions)}  # fmt: skip
+        contenders[task] = {
+            "gymnasium": gymnasium_steps(task, actions),
+            "torchrl": training_steps(task, actions, stepper=False),
+            "stepper": training_steps(task, actions, stepper=True),
+        }
     times: dict[str, dict[str, list[float]]] = {
         task: {path: [] for path in paths} for task, paths in contenders.items()
     }
@@ -91,8 +104,9 @@ def measure(tasks: Sequence[str], rounds: int, steps: int) -> dict[str, dict[str
     results = {}
     for task, paths in times.items():
         row = {f"{path}_us": statistics.median(values) for path, values in paths.items()}
-        row["overhead_us"] = row["torchrl_us"] - row["gymnasium_us"]
-        row["ratio"] = row["torchrl_us"] / row["gymnasium_us"]
+        for path in TRAINING_PATHS:
+            row[f"{path}_overhead_us"] = row[f"{path}_us"] - row["gymnasium_us"]
+            row[f"{path}_ratio"] = row[f"{path}_us"] / row["gymnasium_us"]
         results[task] = row
     return results
 
@@ -115,10 +129,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         print(json.dumps(results, indent=2))
         return 0
-    print(f"{'task':<15} {'gymnasium us':>13} {'torchrl us':>11} {'overhead us':>12} {'ratio':>6}")
+    header = "".join(f" {path + ' us':>11} {'overhead':>9} {'ratio':>6}" for path in TRAINING_PATHS)
+    print(f"{'task':<15} {'gymnasium us':>13}{header}")
     for task, row in results.items():
-        print(f"{task:<15} {row['gymnasium_us']:>13.1f} {row['torchrl_us']:>11.1f} "
-              f"{row['overhead_us']:>12.1f} {row['ratio']:>6.2f}")  # fmt: skip
+        cells = "".join(f" {row[f'{path}_us']:>11.1f} {row[f'{path}_overhead_us']:>9.1f}"
+                        f" {row[f'{path}_ratio']:>6.2f}" for path in TRAINING_PATHS)  # fmt: skip
+        print(f"{task:<15} {row['gymnasium_us']:>13.1f}{cells}")
     return 0
 
 

@@ -13,7 +13,7 @@ from torchrl.envs import RewardScaling
 
 from tqc_rl.modules import make_actor, make_deterministic_actor
 from tqc_rl.train import evaluate as evaluate_module
-from tqc_rl.train.env import gym_rng_state, make_env
+from tqc_rl.train.env import EpisodeReplay, gym_rng_state, make_env
 from tqc_rl.train.evaluate import Evaluation, evaluate, gym_loop
 
 CPU = torch.device("cpu")
@@ -60,6 +60,18 @@ def test_an_unrecognised_transform_takes_the_torchrl_loop(monkeypatch) -> None:
     reference_env = make_env("Pendulum-v1", seed=3)
     plain = torchrl_evaluate(monkeypatch, reference_env, actor, 2, CPU)
     assert torch.equal(evaluate(env, actor, 2, CPU).returns, 2 * plain.returns)
+
+
+def test_an_env_recording_its_episode_is_evaluated_through_torchrl(monkeypatch) -> None:
+    """An env with an ``EpisodeReplay`` (a training env) records what evaluation steps, as
+    TorchRL's loop does: the last episode's actions, for its checkpoint."""
+    env = make_env("Pendulum-v1", seed=3)
+    env.append_transform(EpisodeReplay())
+    assert gym_loop(env).replay is env.transform[-1]
+    actor = make_deterministic_actor(3, env.action_spec, num_cells=(8,))
+    reference = torchrl_evaluate(monkeypatch, make_env("Pendulum-v1", seed=3), actor, 1, CPU)
+    assert torch.equal(evaluate(env, actor, 1, CPU).returns, reference.returns)
+    assert env.transform[-1].get_extra_state()["episode_actions"].shape == (200, 1)
 
 
 def test_episodes_must_be_positive() -> None:

@@ -211,6 +211,12 @@ class EpisodeReplay(Transform):
         self._current = next_tensordict
         return next_tensordict
 
+    def record_step(self, action: Tensor, next_tensordict: TensorDictBase) -> None:
+        """Record a step taken without TorchRL's ``env.step`` (what :meth:`_inv_call` and
+        :meth:`_step` record): its unit ``action`` and next entries."""
+        self._episode_actions.append(action)
+        self._current = next_tensordict
+
     def get_extra_state(self) -> dict:
         actions = self._episode_actions
         action_shape = self.parent.action_spec.shape

@@ -28,7 +28,7 @@ from torchrl.envs import (
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import TanhNormal
 
-from tqc_rl.train.env import UnitActionScaling, scale_unit_action
+from tqc_rl.train.env import EpisodeReplay, UnitActionScaling, scale_unit_action
 
 SUCCESS_KEY = "is_success"  # a goal env's success flag (tqc_rl.goals.SuccessReader)
 EVAL_SEED_OFFSET = 1_000_003  # the eval env's seed is ``seed + EVAL_SEED_OFFSET``
@@ -67,7 +67,8 @@ def evaluate(
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     loop, in_keys = gym_loop(env), list(policy.in_keys)
-    if loop is None or not set(in_keys) <= loop.observation_keys:
+    # (an env recording its episodes for a checkpoint steps through TorchRL, which records)
+    if loop is None or loop.replay is not None or not set(in_keys) <= loop.observation_keys:
         act = _deterministic_action(policy)
         episode = lambda: _torchrl_episode(env, act, in_keys, device)  # noqa: E731
     else:
@@ -186,6 +187,9 @@ class GymLoop:
     transforms to plain tensors and builds the policy's input as a tensordict of its
     ``in_keys`` alone; the env's info readers (of the success flag only) read the last
     step's info. Built by :func:`gym_loop`, which checks the env is one it can step so.
+    The episode counters (``StepCounter``, ``RewardSum``) and an
+    :class:`~tqc_rl.train.env.EpisodeReplay` are the training step's
+    (:class:`~tqc_rl.train.gym_step.GymStepper`): an episode here neither counts nor records.
 
     Args:
         base: the TorchRL env holding the Gymnasium env (``base._env``).
@@ -194,6 +198,9 @@ class GymLoop:
         inverse: maps of the policy's action ``[A]`` to the env's, in the order applied.
         readers: the base env's info readers.
         observation_keys: the entries a step holds after ``forward``.
+        step_count_keys: the entries ``StepCounter`` advances by one each step.
+        reward_sums: ``(reward, sum)`` entry pairs of ``RewardSum``: ``sum`` adds ``reward``.
+        replay: the env's last transform where it is an ``EpisodeReplay``, else ``None``.
     """
 
     def __init__(
@@ -203,11 +210,17 @@ class GymLoop:
         inverse: list[Callable[[Tensor], Tensor]],
         readers: list,
         observation_keys: set,
+        step_count_keys: list,
+        reward_sums: list[tuple[Any, Any]],
+        replay: EpisodeReplay | None,
     ) -> None:
         self.base, self.forward, self.inverse = base, forward, inverse
         self.readers, self.observation_keys = readers, observation_keys
+        self.step_count_keys, self.reward_sums, self.replay = step_count_keys, reward_sums, replay
 
-    def _entries(self, observation: Any, reward: Any = None) -> Entries:
+    def entries(self, observation: Any, reward: Any = None) -> Entries:
+        """A Gymnasium observation's (and reward's) entries, as the TorchRL env's
+        transforms write them (before the counters)."""
         entries = self.base.read_obs(observation)
         if reward is not None:
             entries[self.base.reward_key] = self.base.read_reward(reward)
@@ -222,34 +235,38 @@ class GymLoop:
         ``is_success`` ``[]`` (else ``None``)."""
         base, gym_env = self.base, self.base._env
         observation, info = base._reset_output_transform(gym_env.reset())
-        entries, rewards = self._entries(observation), []
+        entries, rewards = self.entries(observation), []
         while True:
             action = act({key: entries[key].to(device) for key in in_keys}).cpu()
             for transform in self.inverse:
                 action = transform(action)
             step = gym_env.step(base.read_action(action))
             observation, reward, _, _, done, info = base._output_transform(step)
-            entries = self._entries(observation, reward)
+            entries = self.entries(observation, reward)
             rewards.append(entries[base.reward_key])
             if done:
                 break
         return torch.cat(rewards).sum(), self._success(info)
 
+    def read_info(self, info: dict, tensordict: TensorDictBase) -> TensorDictBase:
+        """``tensordict`` with the entries the env's info readers write from ``info``."""
+        for reader in self.readers:
+            out = reader(info, tensordict)
+            tensordict = tensordict if out is None else out
+        return tensordict
+
     def _success(self, info: dict) -> Tensor | None:
         if not self.readers:
             return None
-        read = TensorDict(batch_size=())
-        for reader in self.readers:
-            out = reader(info, read)
-            read = read if out is None else out
-        return read[SUCCESS_KEY].reshape(-1)[0]
+        return self.read_info(info, TensorDict(batch_size=()))[SUCCESS_KEY].reshape(-1)[0]
 
 
 def gym_loop(env: EnvBase) -> GymLoop | None:
     """A :class:`GymLoop` of ``env``, or ``None`` when ``env`` is not a single CPU
     ``GymWrapper`` (``GymEnv``), possibly transformed by ``DoubleToFloat``,
     ``StepCounter`` (no step limit), ``RewardSum``, ``UnitActionScaling`` and
-    ``CatTensors``, whose info readers write ``is_success`` alone."""
+    ``CatTensors``, and last, maybe, an :class:`EpisodeReplay`, whose info readers write
+    ``is_success`` alone."""
     base = env.base_env if isinstance(env, TransformedEnv) else env
     if not (
         isinstance(base, GymWrapper)
@@ -269,9 +286,11 @@ def gym_loop(env: EnvBase) -> GymLoop | None:
             return None
         info_keys.add(SUCCESS_KEY)
     keys = set(base.observation_spec.keys(True, True)) - info_keys
-    forward, inverse = [], []
+    forward, inverse, step_count_keys, reward_sums = [], [], [], []
     transform = env.transform if isinstance(env, TransformedEnv) else Compose()
-    for t in transform if isinstance(transform, Compose) else [transform]:
+    transforms = list(transform) if isinstance(transform, Compose) else [transform]
+    replay = transforms.pop() if transforms and type(transforms[-1]) is EpisodeReplay else None
+    for t in transforms:
         kind = type(t)
         if kind is DoubleToFloat and t.in_keys is not None and t.in_keys_inv is not None:
             forward.append(_cast(list(zip(t.in_keys, t.out_keys)), t.dtype_out))
@@ -287,11 +306,14 @@ def gym_loop(env: EnvBase) -> GymLoop | None:
             keys.add(t.out_keys[0])
         elif kind is UnitActionScaling and [*t.in_keys_inv, *t.out_keys_inv] == ["action"] * 2:
             inverse.append(lambda action, t=t: scale_unit_action(action, t.env_low, t.env_high))
-        elif (kind is StepCounter and t.max_steps is None) or kind is RewardSum:
-            continue  # entries the policy does not read (checked by observation_keys)
+        elif kind is StepCounter and t.max_steps is None:
+            step_count_keys.extend(t.step_count_keys)
+        elif kind is RewardSum:
+            reward_sums.extend(zip(t.in_keys, t.out_keys))
         else:
             return None
-    return GymLoop(base, forward, inverse[::-1], readers, keys)
+    return GymLoop(base, forward, inverse[::-1], readers, keys, step_count_keys, reward_sums,
+                   replay)  # fmt: skip
 
 
 def _cast(keys: list, dtype: torch.dtype) -> Callable[[Entries], Entries]:

@@ -49,6 +49,7 @@ from tqc_rl.train.config import (
 )
 from tqc_rl.train.env import TRANSITION_KEYS, EpisodeReplay, env_seed
 from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, evaluate
+from tqc_rl.train.gym_step import GymStepper, gym_stepper
 from tqc_rl.train.records import RunRecord
 from tqc_rl.train.replay_store import ReplayShards
 from tqc_rl.train.rundir import (
@@ -217,6 +218,10 @@ class Trainer:
         )
         for env in self.envs:
             env.append_transform(EpisodeReplay())
+        # each env's step: through its Gymnasium env where its transforms allow, the same
+        # transitions as TorchRL's step_and_maybe_reset at a fraction of its cost
+        self.steppers: list[EnvBase | GymStepper] = [gym_stepper(env) or env
+                                                     for env in self.envs]  # fmt: skip
         self.state = self.reset_envs()
         self.step = 0
         self.checkpoint_step: int | None = None
@@ -374,19 +379,21 @@ class Trainer:
         and the policy acts again from its first state.
         """
         if state.batch_dims == 0:
-            transition, self.state = self._step_one(self.env, state)
+            transition, self.state = self._step_one(self.env, self.steppers[0], state)
             return transition
-        steps = [self._step_one(env, row) for env, row in zip(self.envs, state.unbind(0))]
+        rows = zip(self.envs, self.steppers, state.unbind(0))
+        steps = [self._step_one(env, stepper, row) for env, stepper, row in rows]
         self.state = torch.stack([next_state for _, next_state in steps])
         return torch.stack([transition for transition, _ in steps])
 
     def _step_one(
-        self, env: EnvBase, state: TensorDictBase
+        self, env: EnvBase, stepper: EnvBase | GymStepper, state: TensorDictBase
     ) -> tuple[TensorDictBase, TensorDictBase]:
-        """One env's finite transition ``[]`` from ``state`` and its next state."""
-        transition, next_state = env.step_and_maybe_reset(state)
+        """One env's finite transition ``[]`` from ``state`` and its next state (stepped by
+        ``stepper``, ``env`` itself or its :class:`~tqc_rl.train.gym_step.GymStepper`)."""
+        transition, next_state = stepper.step_and_maybe_reset(state)
         while not self._is_finite(transition):
-            transition, next_state = env.step_and_maybe_reset(self.act(env.reset()))
+            transition, next_state = stepper.step_and_maybe_reset(self.act(env.reset()))
         return transition, next_state
 
     def store(self, transition: TensorDictBase) -> None:
