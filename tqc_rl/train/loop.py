@@ -161,7 +161,8 @@ class Trainer:
     seeds the torch, numpy and Python generators with ``config.seed``, builds the
     ``env.num_envs`` training envs ``envs`` (``env`` is the first; each seeded
     :func:`~tqc_rl.train.env.env_seed`, with :class:`~tqc_rl.train.env.EpisodeReplay`, so
-    its episode is part of the checkpoint) and the evaluation env (seeded with
+    its episode is part of the checkpoint; stepped by its
+    :class:`~tqc_rl.train.gym_step.GymStepper` where it has one) and the evaluation env (seeded with
     ``seed + EVAL_SEED_OFFSET``),
     the algorithm from the registry, the replay buffer on ``config.device`` and the run's
     :class:`RunRecord` (logger; ``on_evaluation(step, mean, std)`` is called after each
