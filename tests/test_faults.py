@@ -48,7 +48,8 @@ from tqc_rl.train.checkpoint import (
 )
 from tqc_rl.train.config import config_to_dict
 from tqc_rl.train.env import make_env
-from tqc_rl.train.loop import NonFiniteTransitionError, resume, train
+from tqc_rl.train.gym_step import GymStepper
+from tqc_rl.train.loop import NonFiniteTransitionError, Trainer, resume, train
 from tqc_rl.train.rundir import (
     CHECKPOINT_FILE,
     CONFIG_FILE,
@@ -356,6 +357,32 @@ def test_a_non_finite_step_resets_only_its_env(tmp_path: Path, monkeypatch) -> N
                        second_env["next", "observation"][:-1][continues])  # fmt: skip
     counted = tmp_path / "run" / "metrics" / "scalars" / "train" / "non_finite_resets.csv"
     assert counted.read_text().splitlines() == ["298,1.0"]
+
+
+def test_a_non_finite_gymnasium_step_resets_through_the_loops_stepper(tmp_path: Path) -> None:
+    """The loop's GymStepper path (no TorchRL transform poisoned): a NaN observation from
+    the Gymnasium env itself is dropped and its episode restarts."""
+    trainer = Trainer(tiny_config(tmp_path, "env.non_finite=reset"), tmp_path / "run")
+    try:
+        assert isinstance(trainer.steppers[0], GymStepper)
+        gym_env = trainer.env.base_env._env
+        step, calls = gym_env.step, []
+
+        def poisoned_step(action):
+            observation, *rest = step(action)
+            calls.append(1)
+            if len(calls) == 150:
+                observation = observation * float("nan")
+            return observation, *rest
+
+        gym_env.step = poisoned_step
+        trainer.run()
+        assert trainer.step == TOTAL and len(calls) == TOTAL + 1
+        assert trainer.record.non_finite_resets == 1
+        stored = trainer.buffer.storage[: len(trainer.buffer)].to_dict()
+        assert all(torch.isfinite(value).all() for value in _leaves(stored))
+    finally:
+        trainer.close()
 
 
 def _leaves(tree: dict) -> Iterator[torch.Tensor]:

@@ -40,21 +40,22 @@ def small_trainer(root: Path, *extra: str) -> Trainer:
 
 
 def record_events(trainer: Trainer) -> list[tuple[str, int]]:
-    """Log ``("update", stored transitions)`` and ``("env step", stored transitions)``."""
+    """Log ``("update", stored transitions)`` and ``("env step", stored transitions)`` (the
+    Gymnasium env's step, which the loop's stepper and TorchRL's both call)."""
     events: list[tuple[str, int]] = []
-    updater, base_env = trainer.algorithm.updater, trainer.env.base_env
-    update, env_step = updater.step, base_env._step
+    updater, gym_env = trainer.algorithm.updater, trainer.env.base_env._env
+    update, env_step = updater.step, gym_env.step
 
     def logged_update(batch):
         events.append(("update", len(trainer.buffer)))
         assert torch.is_grad_enabled()  # although the policy acts under no_grad
         return update(batch)
 
-    def logged_env_step(tensordict):
+    def logged_env_step(action):
         events.append(("env step", len(trainer.buffer)))
-        return env_step(tensordict)
+        return env_step(action)
 
-    updater.step, base_env._step = logged_update, logged_env_step
+    updater.step, gym_env.step = logged_update, logged_env_step
     return events
 
 

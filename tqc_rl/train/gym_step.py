@@ -1,7 +1,7 @@
 """The training env step through the Gymnasium env itself, without TorchRL's step machinery.
 
-TorchRL's ``env.step_and_maybe_reset`` costs about 1.5-2 ms per step on this project's
-CPUs on top of the simulator (docs/performance.md, "Per-step costs of the loop"): spec
+TorchRL's ``env.step_and_maybe_reset`` adds a few hundred microseconds per step on a CPU
+to the simulator's own cost (docs/performance.md, "Per-step costs of the loop"): spec
 checks, each transform's tensordict calls, ``step_mdp``. :class:`GymStepper` gives its
 transition and next state, entry for entry, from one Gymnasium step and a few tensor
 operations; an episode's end still resets through TorchRL's ``env.maybe_reset``.
