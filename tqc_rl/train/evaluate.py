@@ -238,15 +238,20 @@ class GymLoop:
         entries, rewards = self.entries(observation), []
         while True:
             action = act({key: entries[key].to(device) for key in in_keys}).cpu()
-            for transform in self.inverse:
-                action = transform(action)
-            step = gym_env.step(base.read_action(action))
-            observation, reward, _, _, done, info = base._output_transform(step)
+            observation, reward, _, _, done, info = self.step(action)
             entries = self.entries(observation, reward)
             rewards.append(entries[base.reward_key])
             if done:
                 break
         return torch.cat(rewards).sum(), self._success(info)
+
+    def step(self, action: Tensor) -> tuple:
+        """One Gymnasium step of the policy's ``action`` ``[A]`` (mapped to the env's):
+        ``(observation, reward, terminated, truncated, done, info)`` as the TorchRL env's
+        ``_output_transform`` gives them."""
+        for transform in self.inverse:
+            action = transform(action)
+        return self.base._output_transform(self.base._env.step(self.base.read_action(action)))
 
     def read_info(self, info: dict, tensordict: TensorDictBase) -> TensorDictBase:
         """``tensordict`` with the entries the env's info readers write from ``info``."""

@@ -40,11 +40,7 @@ class GymStepper:
         the next state (after a reset where the episode ended)."""
         loop, base = self.loop, self.loop.base
         unit_action = state.get("action")
-        action = unit_action
-        for inverse in loop.inverse:
-            action = inverse(action)
-        step = base._output_transform(base._env.step(base.read_action(action)))
-        observation, reward, terminated, truncated, done, info = step
+        observation, reward, terminated, truncated, done, info = loop.step(unit_action)
         terminated, truncated, done, _ = base.read_done(
             terminated=terminated, truncated=truncated, done=done
         )
