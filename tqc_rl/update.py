@@ -56,14 +56,6 @@ def _check_delay(name: str, value: int) -> None:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
 
 
-@torch.compiler.disable
-def _eager_target_step(target_updater: SoftUpdate) -> None:
-    """``target_updater.step()`` outside ``torch.compile``: dynamo would guard on every
-    parameter's identity (one recompilation per leaf); eager, it is a foreach ``lerp_`` per
-    parameter group, and a CUDA graph captures it all the same."""
-    target_updater.step()
-
-
 class Updater:
     """Owns the optimizers and target updater of a loss and applies one update per call.
 
@@ -84,11 +76,15 @@ class Updater:
     the loss outputs. The two updates are two functions, compiled (and captured) apart,
     picked outside them.
 
-    The update (loss, backward, Adam step, target update) is one function, ``_update``,
-    run eagerly, through ``torch.compile`` (``compile``) and, on CUDA, captured once as a
-    CUDA graph and replayed (``cudagraphs``: :class:`tensordict.nn.CudaGraphModule` over
-    the compiled function, as TorchRL's sota scripts do; Adam is then ``capturable`` so its
-    step counts stay on the device). Nothing in it reads a value back to the host.
+    The update (loss, backward, Adam step, target update) is one function, ``_update``.
+    With ``compile`` its loss runs through ``torch.compile`` (the forward and, through AOT
+    autograd, its backward: the bulk of the work, fused); Adam's step (``fused``: one kernel
+    per parameter group) and the soft target update (a foreach ``lerp_``) run eagerly,
+    which measured both cheaper to compile and faster per update than tracing them too
+    (docs/performance.md). On CUDA the whole update is captured once as a CUDA graph and
+    replayed (``cudagraphs``: :class:`tensordict.nn.CudaGraphModule` over it, as TorchRL's
+    sota scripts do; Adam is then ``capturable`` so its step counts stay on the device).
+    Nothing in it reads a value back to the host.
 
     Args:
         loss: a loss with ``actor_network_params`` and ``qvalue_network_params`` (e.g.
@@ -104,9 +100,9 @@ class Updater:
             the second is 0.999.
         actor_delay: calls per actor and temperature step, ``>= 1``. ``1`` (default):
             every call steps all three groups, as before, step for step.
-        compile: run the whole update through ``torch.compile`` (mode ``"default"``; the
-            first update pays the compilation; docs/training.md has the measured
-            speed-up). The numbers match the eager path up to floating-point
+        compile: run the loss (forward and backward) through ``torch.compile`` (mode
+            ``"default"``; the first update pays the compilation; docs/training.md has the
+            measured speed-up). The numbers match the eager path up to floating-point
             reassociation.
         cudagraphs: capture the update as a CUDA graph after :data:`CUDAGRAPH_WARMUP`
             calls. ``None`` (default): on when ``compile`` is and the loss is on CUDA.
@@ -166,13 +162,13 @@ class Updater:
                                           capturable=cudagraphs, **decay)  # fmt: skip
         self.target_updater = SoftUpdate(loss, tau=tau) if loss.delay_qvalue else None
         self.critic_params = groups[1]["params"]
-        variants = [self._update] + ([self._update_critics] if actor_delay > 1 else [])
-        self._compiled = [torch.compile(fn) if compile else fn for fn in variants]
+        self._loss = torch.compile(loss) if compile else loss
+        self._variants = [self._update] + ([self._update_critics] if actor_delay > 1 else [])
         self._capture()
 
     def _capture(self) -> None:
-        """Fresh (eager, compiled or to-be-captured) runs of the update variants."""
-        self._runs = [graph_replay(fn, self.cudagraphs) for fn in self._compiled]
+        """Fresh (eager or to-be-captured) runs of the update variants."""
+        self._runs = [graph_replay(fn, self.cudagraphs) for fn in self._variants]
 
     def _update(self, batch: TensorDictBase) -> TensorDict:
         """The update itself: loss, backward, Adam step, target update; detached outputs."""
@@ -183,12 +179,12 @@ class Updater:
         return self._apply(batch, self.critic_params)
 
     def _apply(self, batch: TensorDictBase, inputs: list[Tensor] | None) -> TensorDict:
-        out = self.loss(batch)
+        out = self._loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
         total_loss(out).backward(inputs=inputs)  # None: every leaf
         self.optimizer.step()
         if self.target_updater is not None:
-            _eager_target_step(self.target_updater)
+            self.target_updater.step()
         return out.detach()
 
     def _count_step(self, delay: int) -> bool:

@@ -13,9 +13,9 @@ from typing import NamedTuple
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import Tensor
+from torch import Tensor, nn
 from torchrl.data import TensorSpec
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules.distributions.continuous import SafeTanhTransform
 
 from tqc_rl.goals.normalize import RunningNormalizer, normalized_policy
 from tqc_rl.modules import (
@@ -24,10 +24,11 @@ from tqc_rl.modules import (
     make_deterministic_actor,
 )
 from tqc_rl.objectives import EnsembleSACLoss, QuantileTD3Loss, TQCLoss
-from tqc_rl.objectives.common import tanh_normal_action
 from tqc_rl.train.config import ALGORITHMS, CRITIC_HIDDEN_DTYPES, TrainConfig
 from tqc_rl.update import TD3Updater, Updater, configure_tf32
 
+OBSERVATION_KEY = "observation"  # what the actors read (make_actor's in_keys)
+TANH = SafeTanhTransform()  # TanhNormal's tanh (unit action bounds)
 TD3_POLICY_DELAY = 2  # critic steps per actor and target step (Fujimoto et al.)
 TD3_EXPLORATION_SIGMA = 0.1  # of the unit action range (Fujimoto et al.: 0.1 of the bound)
 
@@ -51,25 +52,33 @@ class Algorithm(NamedTuple):
     a deterministic actor (TD3), ``None`` for a stochastic one. ``updater.step(batch)``
     applies one gradient update to ``updater.loss`` and returns the loss outputs;
     ``updater.state_dict()`` holds every parameter and optimizer state.
+    ``policy_params`` is a TanhNormal ``policy``'s parameter network, ``observation``
+    ``[*B, D]`` to ``(loc, scale)`` ``[*B, A]``, normaliser included (the same modules);
+    ``None`` for a deterministic actor.
     """
 
     policy: TensorDictModuleBase
     updater: Updater
     exploration_sigma: float | None = None
     normalizer: RunningNormalizer | None = None
+    policy_params: nn.Module | None = None
 
     def exploratory_action(self, observation: TensorDictBase, noise: Tensor) -> Tensor:
         """The collecting action ``[*B, A]`` at ``observation`` ``[*B]`` for the standard
         normal draws ``noise`` ``[*B, A]``.
 
-        A TanhNormal actor's reparameterised sample ``tanh(loc + scale * noise)``
-        (:func:`~tqc_rl.objectives.common.tanh_normal_action`, the sample the loss takes
-        for the same noise); a deterministic actor's action plus ``exploration_sigma *
-        noise``, clamped to ``[-1, 1]`` (Fujimoto et al.'s exploration, in unit actions).
+        A TanhNormal actor's reparameterised sample ``tanh(loc + scale * noise)``, with
+        the tanh of its distribution (the sample
+        :func:`~tqc_rl.objectives.common.tanh_normal_action` takes for the same noise, bit
+        for bit), its ``loc`` and ``scale`` from ``policy_params`` (the policy's own
+        modules, without building the TensorDicts and the distribution: a fraction of the
+        cost of a small actor's step); a deterministic actor's action plus
+        ``exploration_sigma * noise``, clamped to ``[-1, 1]`` (Fujimoto et al.'s
+        exploration, in unit actions).
         """
         if self.exploration_sigma is None:
-            with set_exploration_type(ExplorationType.RANDOM):
-                return tanh_normal_action(self.policy.get_dist(observation), noise)[0]
+            loc, scale = self.policy_params(observation.get(OBSERVATION_KEY))
+            return TANH(loc + scale * noise)
         action = self.policy(observation)["action"]
         return (action + self.exploration_sigma * noise).clamp(-1.0, 1.0)
 
@@ -156,9 +165,16 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
         updater = TD3Updater(loss, policy_delay=TD3_POLICY_DELAY, **rates)
     else:
         updater = Updater(loss, alpha_lr=optim.alpha_lr, actor_delay=optim.actor_delay, **rates)
-    sigma = TD3_EXPLORATION_SIGMA if config.algorithm == "td3" else None
+    if config.algorithm == "td3":
+        sigma, params = TD3_EXPLORATION_SIGMA, None
+    else:  # the TanhNormal actor's TensorDictModule(network, ["observation"], ["loc", "scale"])
+        sigma, params = None, actor.module[0].module
     if not nets.normalize_observations:
-        return Algorithm(policy=actor, updater=updater, exploration_sigma=sigma)
+        return Algorithm(policy=actor, updater=updater, exploration_sigma=sigma,
+                         policy_params=params)  # fmt: skip
     normalizer = RunningNormalizer(specs.observation_dim).to(device)
     policy = normalized_policy(actor, normalizer)
-    return Algorithm(policy, updater, exploration_sigma=sigma, normalizer=normalizer)
+    if params is not None:
+        params = nn.Sequential(normalizer, params)
+    return Algorithm(policy, updater, exploration_sigma=sigma, normalizer=normalizer,
+                     policy_params=params)  # fmt: skip
