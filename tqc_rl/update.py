@@ -161,6 +161,9 @@ class Updater:
         self.optimizer = torch.optim.Adam(groups, betas=(adam_beta1, 0.999), fused=fused,
                                           capturable=cudagraphs, **decay)  # fmt: skip
         self.target_updater = SoftUpdate(loss, tau=tau) if loss.delay_qvalue else None
+        # SoftUpdate's pairs and weight, stepped as one foreach lerp_ (bit for bit its step)
+        self.target_pairs = soft_update_pairs(TensorDict.from_module(loss))
+        self.lerp_weight = soft_update_weight(self.target_updater)
         self.critic_params = groups[1]["params"]
         self._loss = torch.compile(loss) if compile else loss
         self._variants = [self._update] + ([self._update_critics] if actor_delay > 1 else [])
@@ -183,8 +186,7 @@ class Updater:
         self.optimizer.zero_grad(set_to_none=True)
         total_loss(out).backward(inputs=inputs)  # None: every leaf
         self.optimizer.step()
-        if self.target_updater is not None:
-            self.target_updater.step()
+        lerp(*self.target_pairs, self.lerp_weight)
         return out.detach()
 
     def _count_step(self, delay: int) -> bool:
@@ -356,8 +358,7 @@ class VectorizedUpdater:
         self.losses = [updater.loss for updater in updaters]
         first = updaters[0]
         self.template = self.losses[0]  # runs each seed's loss with that seed's tensors
-        # SoftUpdate's own weight, 1 - (1 - tau), so the targets match it bit for bit
-        self.lerp_weight = 1.0 - first.target_updater.eps if first.target_updater else 0.0
+        self.lerp_weight = first.lerp_weight
         leaves = [TensorDict.from_module(loss) for loss in self.losses]
         self.params = torch.stack(leaves).detach().clone()
         trainable = {id(p) for group in first.optimizer.param_groups for p in group["params"]}
@@ -377,18 +378,9 @@ class VectorizedUpdater:
         ]  # fmt: skip
         self.optimizer = torch.optim.Adam(groups)
         self._load_seed_optimizers([updater.optimizer for updater in updaters])
-        self.target_pairs = self._target_pairs()
+        self.target_pairs = soft_update_pairs(self.params)
         self._compiled = torch.compile(self._update) if compile else self._update
         self._run = graph_replay(self._compiled, self.cudagraphs)
-
-    def _target_pairs(self) -> tuple[list[Tensor], list[Tensor]]:
-        """(stacked target critic parameters, the stacked critic parameters they follow)."""
-        if not self.template.delay_qvalue:
-            return [], []
-        targets = self.params.get("target_qvalue_network_params")
-        sources = self.params.get("qvalue_network_params")
-        keys = list(targets.keys(True, True))
-        return [targets.get(k) for k in keys], [sources.get(k) for k in keys]
 
     def _load_seed_optimizers(self, optimizers: Sequence[torch.optim.Optimizer]) -> None:
         """Stack the seeds' Adam states (all empty, or all at the same step) into ours."""
@@ -429,8 +421,7 @@ class VectorizedUpdater:
         self.optimizer.zero_grad(set_to_none=True)
         totals.sum().backward()
         self.optimizer.step()
-        if self.target_pairs[0]:
-            _eager_lerp(*self.target_pairs, self.lerp_weight)
+        _eager_lerp(*self.target_pairs, self.lerp_weight)
         return out.detach()
 
     def step(self, batch: TensorDictBase) -> TensorDict:
@@ -442,8 +433,36 @@ class VectorizedUpdater:
         return self._run(batch)
 
 
+def soft_update_pairs(params: TensorDictBase) -> tuple[list[Tensor], list[Tensor]]:
+    """The leaves of each ``target_<name>_params`` entry of ``params`` and the
+    ``<name>_params`` leaves they follow, in one order: what ``SoftUpdate`` steps.
+    ``params``: a loss's ``TensorDict.from_module`` (its live tensors) or the seeds'
+    stacked ones."""
+    targets, sources = [], []
+    for name in params.keys():
+        if name.startswith("target_") and name.endswith("_params"):
+            target, source = params.get(name), params.get(name.removeprefix("target_"))
+            keys = list(target.keys(True, True))
+            targets += [target.get(key) for key in keys]
+            sources += [source.get(key) for key in keys]
+    return targets, sources
+
+
+def soft_update_weight(target_updater: SoftUpdate | None) -> float:
+    """``SoftUpdate``'s own lerp weight, ``1 - (1 - tau)`` (so the targets match its step
+    bit for bit); 0 without one."""
+    return 1.0 - target_updater.eps if target_updater is not None else 0.0
+
+
+def lerp(targets: list[Tensor], sources: list[Tensor], weight: float) -> None:
+    """The soft target update, ``target.lerp_(source, weight)`` as one foreach op (none
+    without targets)."""
+    if targets:
+        with torch.no_grad():
+            torch._foreach_lerp_(targets, sources, weight)
+
+
 @torch.compiler.disable
 def _eager_lerp(targets: list[Tensor], sources: list[Tensor], weight: float) -> None:
-    """The soft target update, ``target.lerp_(source, weight)``, as ``SoftUpdate`` steps it."""
-    with torch.no_grad():
-        torch._foreach_lerp_(targets, sources, weight)
+    """:func:`lerp` outside ``torch.compile`` (the vectorized update compiles around it)."""
+    lerp(targets, sources, weight)

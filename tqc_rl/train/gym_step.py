@@ -9,10 +9,13 @@ operations; an episode's end still resets through TorchRL's ``env.maybe_reset``.
 
 from __future__ import annotations
 
+import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import TransformedEnv
 
 from tqc_rl.train.evaluate import GymLoop, gym_loop
+
+NO_BATCH = torch.Size([])  # one env's step: a TensorDict without batch dimensions
 
 
 class GymStepper:
@@ -50,7 +53,7 @@ class GymStepper:
         for reward_key, sum_key in loop.reward_sums:
             entries[sum_key] = state.get(sum_key) + entries[reward_key]
         entries.update(done=done, terminated=terminated, truncated=truncated)
-        next_entries = loop.read_info(info, TensorDict._new_unsafe(entries, batch_size=()))
+        next_entries = loop.read_info(info, TensorDict._new_unsafe(entries, batch_size=NO_BATCH))
         loop.replay.record_step(unit_action, next_entries)
         transition = state.set("next", next_entries)
         next_state = next_entries.exclude(self.reward_key).set("action", unit_action)

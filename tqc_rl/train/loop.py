@@ -401,12 +401,12 @@ class Trainer:
         """Add ``transition`` (``[]``, or ``[E]`` in env order) to the replay buffer (raw
         observations; the normaliser's statistics take the next observations), count the
         env steps, log ended episodes."""
-        transitions = transition.unsqueeze(0) if transition.batch_dims == 0 else transition
-        self.buffer.extend(transitions.select(*self.transition_keys))
+        stored = transition.select(*self.transition_keys)
+        self.buffer.extend(stored.unsqueeze(0) if stored.batch_dims == 0 else stored)
         if self.algorithm.normalizer is not None:
-            self.algorithm.normalizer.update(transitions["next", "observation"])
-        self.step += transitions.shape[0]
-        self.record.log_episodes(transitions, self.step)
+            self.algorithm.normalizer.update(transition["next", "observation"])
+        self.step += transition.numel()
+        self.record.log_episodes(transition, self.step)
 
     def boundary_due(self) -> bool:
         """Whether :meth:`after_step` logs, evaluates or checkpoints at this step."""

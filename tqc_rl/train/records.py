@@ -121,13 +121,13 @@ class RunRecord:
         self._clock = now
 
     def log_episodes(self, batch: TensorDictBase, step: int) -> None:
-        """Log the return and length of each episode that ends in ``batch`` (CPU)."""
-        done = batch["next", "done"]
+        """Log the return and length of each episode that ends in ``batch`` (``[]`` or
+        ``[E]`` transitions, CPU)."""
+        done = batch["next", "done"].reshape(-1)
         if not done.any():
             return
-        done = done.squeeze(-1)
-        returns = batch["next", "episode_reward"][done].flatten().tolist()
-        lengths = batch["next", "step_count"][done].flatten().tolist()
+        returns = batch["next", "episode_reward"].reshape(-1)[done].tolist()
+        lengths = batch["next", "step_count"].reshape(-1)[done].tolist()
         for episode_return, length in zip(returns, lengths):
             self.logger.log_scalar("train/episode_return", episode_return, step)
             self.logger.log_scalar("train/episode_length", length, step)
@@ -137,11 +137,21 @@ class RunRecord:
         self.logger.log_scalar("train/non_finite_resets", self.non_finite_resets, step)
 
     def add_metrics(self, step: int, outputs: TensorDictBase) -> None:
-        """Add one update's loss outputs to the sums; note a non-finite one (no host sync)."""
-        finite = torch.stack([value.isfinite().all() for value in outputs.values(True, True)])
-        first = (self._non_finite_step < 0) & ~finite.all()
+        """Add one update's loss outputs to the sums; note a non-finite one (no host sync).
+
+        A few operations whatever the number of outputs: one ``isfinite`` over them all,
+        one foreach add into the sums (a copy of the first outputs since the last log).
+        """
+        if self._metric_sums is None:
+            self._metric_sums = outputs.clone()
+            values = list(outputs.values(True, True))
+        else:
+            keys = list(self._metric_sums.keys(True, True))
+            values = [outputs.get(key) for key in keys]
+            torch._foreach_add_([self._metric_sums.get(key) for key in keys], values)
+        finite = torch.cat([value.reshape(-1) for value in values]).isfinite().all()
+        first = (self._non_finite_step < 0) & ~finite
         self._non_finite_step = torch.where(first, step, self._non_finite_step)
-        self._metric_sums = outputs if self._metric_sums is None else self._metric_sums + outputs
         self._metric_count += 1
 
     def non_finite(self) -> tuple[int, str] | None:
