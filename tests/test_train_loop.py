@@ -11,6 +11,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from tqc_rl.modules import make_actor, make_deterministic_actor
+from tqc_rl.objectives.common import tanh_normal_action
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.config import TrainConfig, apply_overrides
 from tqc_rl.train.env import make_env
@@ -139,9 +140,15 @@ def test_the_exploratory_action_is_the_policy_with_the_given_noise(algorithm: st
     with torch.no_grad():
         action = built.exploratory_action(observation, noise)
         if algorithm == "tqc":  # tanh(loc + scale * noise), the loss's sample for that noise
-            dist = built.policy.get_dist(observation)
+            with set_exploration_type(ExplorationType.RANDOM):
+                dist = built.policy.get_dist(observation)
             loc, scale = dist.base_dist.mean, dist.base_dist.stddev
             torch.testing.assert_close(action, torch.tanh(loc + scale * noise))
+            # bit for bit the distribution's own sample, saturated actions included
+            assert torch.equal(action, tanh_normal_action(dist, noise)[0])
+            saturated = built.exploratory_action(observation, 50 * noise)
+            assert torch.equal(saturated, tanh_normal_action(dist, 50 * noise)[0])
+            assert (saturated.abs() > 1 - 1e-5).any() and (saturated.abs() < 1).all()
         else:  # TD3: the actor's action, 0.1 * noise added, clamped to the unit box
             clean = built.policy(observation)["action"]
             torch.testing.assert_close(action, (clean + 0.1 * noise).clamp(-1, 1))

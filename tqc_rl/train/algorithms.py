@@ -15,7 +15,6 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor, nn
 from torchrl.data import TensorSpec
-from torchrl.modules.distributions.continuous import SafeTanhTransform
 
 from tqc_rl.goals.normalize import RunningNormalizer, normalized_policy
 from tqc_rl.modules import (
@@ -28,7 +27,6 @@ from tqc_rl.train.config import ALGORITHMS, CRITIC_HIDDEN_DTYPES, TrainConfig
 from tqc_rl.update import TD3Updater, Updater, configure_tf32
 
 OBSERVATION_KEY = "observation"  # what the actors read (make_actor's in_keys)
-TANH = SafeTanhTransform()  # TanhNormal's tanh (unit action bounds)
 TD3_POLICY_DELAY = 2  # critic steps per actor and target step (Fujimoto et al.)
 TD3_EXPLORATION_SIGMA = 0.1  # of the unit action range (Fujimoto et al.: 0.1 of the bound)
 
@@ -68,7 +66,7 @@ class Algorithm(NamedTuple):
         normal draws ``noise`` ``[*B, A]``.
 
         A TanhNormal actor's reparameterised sample ``tanh(loc + scale * noise)``, with
-        the tanh of its distribution (the sample
+        the tanh of its distribution (:func:`safe_tanh`; the sample
         :func:`~tqc_rl.objectives.common.tanh_normal_action` takes for the same noise, bit
         for bit), its ``loc`` and ``scale`` from ``policy_params`` (the policy's own
         modules, without building the TensorDicts and the distribution: a fraction of the
@@ -78,9 +76,17 @@ class Algorithm(NamedTuple):
         """
         if self.exploration_sigma is None:
             loc, scale = self.policy_params(observation.get(OBSERVATION_KEY))
-            return TANH(loc + scale * noise)
+            return safe_tanh(loc + scale * noise)
         action = self.policy(observation)["action"]
         return (action + self.exploration_sigma * noise).clamp(-1.0, 1.0)
+
+
+def safe_tanh(x: Tensor) -> Tensor:
+    """``tanh(x)`` kept inside ``(-1, 1)`` by the dtype's resolution: the forward of the
+    ``SafeTanhTransform`` of TorchRL's ``TanhNormal`` (unit bounds), bit for bit, without
+    its autograd function (a tenth of its cost on one action)."""
+    limit = 1.0 - torch.finfo(x.dtype).resolution
+    return x.tanh().clamp(-limit, limit)
 
 
 def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
