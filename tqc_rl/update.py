@@ -73,8 +73,8 @@ class Updater:
     calls back-propagate into the critics only, so the actor's and ``log_alpha``'s
     gradients stay ``None`` and Adam leaves their values, moments and step counts alone.
     The critics and their soft target update step every call, and every call returns all
-    the loss outputs. The two updates are two functions, compiled (and captured) apart,
-    picked outside them.
+    the loss outputs. The two updates are two functions (captured apart on CUDA) sharing
+    the one compiled loss, picked outside them.
 
     The update (loss, backward, Adam step, target update) is one function, ``_update``.
     With ``compile`` its loss runs through ``torch.compile`` (the forward and, through AOT
