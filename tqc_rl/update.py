@@ -161,9 +161,10 @@ class Updater:
         self.optimizer = torch.optim.Adam(groups, betas=(adam_beta1, 0.999), fused=fused,
                                           capturable=cudagraphs, **decay)  # fmt: skip
         self.target_updater = SoftUpdate(loss, tau=tau) if loss.delay_qvalue else None
-        # SoftUpdate's pairs and weight, stepped as one foreach lerp_ (bit for bit its step)
+        # SoftUpdate's pairs and own weight, 1 - (1 - tau), stepped as one foreach lerp_
+        # (bit for bit its step); target_updater stays, TorchRL's way to step the same pairs
         self.target_pairs = soft_update_pairs(TensorDict.from_module(loss))
-        self.lerp_weight = soft_update_weight(self.target_updater)
+        self.lerp_weight = 1.0 - self.target_updater.eps if self.target_updater else 0.0
         self.critic_params = groups[1]["params"]
         self._loss = torch.compile(loss) if compile else loss
         self._variants = [self._update] + ([self._update_critics] if actor_delay > 1 else [])
@@ -446,12 +447,6 @@ def soft_update_pairs(params: TensorDictBase) -> tuple[list[Tensor], list[Tensor
             targets += [target.get(key) for key in keys]
             sources += [source.get(key) for key in keys]
     return targets, sources
-
-
-def soft_update_weight(target_updater: SoftUpdate | None) -> float:
-    """``SoftUpdate``'s own lerp weight, ``1 - (1 - tau)`` (so the targets match its step
-    bit for bit); 0 without one."""
-    return 1.0 - target_updater.eps if target_updater is not None else 0.0
 
 
 def lerp(targets: list[Tensor], sources: list[Tensor], weight: float) -> None:
