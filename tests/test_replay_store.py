@@ -54,7 +54,7 @@ def _write(buffer: TensorDictReplayBuffer, start: int, stop: int) -> None:
         buffer.add(TensorDict({"observation": torch.full((2,), float(n)), "next": {"done": done}}))
 
 
-def _filled(buffer: TensorDictReplayBuffer) -> dict:
+def filled_state(buffer: TensorDictReplayBuffer) -> dict:
     """What a resume must restore: the filled slots in slot order and the buffer's counters."""
     state = buffer.state_dict()
     del state["_storage"]["_storage"]  # its slots past len(buffer) are uninitialised memory
@@ -75,7 +75,7 @@ def test_each_checkpoint_rebuilds_the_buffer_and_writes_only_new_blocks(tmp_path
         shards.commit()
         rebuilt = _buffer()
         ReplayShards(tmp_path, BLOCK).load_state_dict(rebuilt, state)
-        assert_same_state(_filled(buffer), _filled(rebuilt), f"after {stop} writes")
+        assert_same_state(filled_state(buffer), filled_state(rebuilt), f"after {stop} writes")
         listed = [shard["name"] for shard in state["shards"]]
         assert _names(tmp_path) == sorted(listed)  # nothing else is kept
         new = sum(shard["count"] for shard in state["shards"] if shard["name"] not in before)

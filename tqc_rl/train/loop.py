@@ -28,7 +28,6 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from tqdm import tqdm
 
@@ -51,6 +50,7 @@ from tqc_rl.train.env import TRANSITION_KEYS, EpisodeReplay, env_seed
 from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, evaluate
 from tqc_rl.train.gym_step import GymStepper, gym_stepper
 from tqc_rl.train.records import RunRecord
+from tqc_rl.train.replay_buffer import UniformReplayBuffer
 from tqc_rl.train.replay_store import ReplayShards
 from tqc_rl.train.rundir import (
     CHECKPOINT_FILE,
@@ -162,11 +162,11 @@ class Trainer:
     ``env.num_envs`` training envs ``envs`` (``env`` is the first; each seeded
     :func:`~tqc_rl.train.env.env_seed`, with :class:`~tqc_rl.train.env.EpisodeReplay`, so
     its episode is part of the checkpoint; stepped by its
-    :class:`~tqc_rl.train.gym_step.GymStepper` where it has one) and the evaluation env (seeded with
-    ``seed + EVAL_SEED_OFFSET``),
-    the algorithm from the registry, the replay buffer on ``config.device`` and the run's
-    :class:`RunRecord` (logger; ``on_evaluation(step, mean, std)`` is called after each
-    evaluation is recorded). Bad config values raise ``ValueError`` before anything is
+    :class:`~tqc_rl.train.gym_step.GymStepper` where it has one) and the evaluation env
+    (seeded with ``seed + EVAL_SEED_OFFSET``), the algorithm from the registry, the replay
+    buffer on ``config.device`` (:class:`~tqc_rl.train.replay_buffer.UniformReplayBuffer`)
+    and the run's :class:`RunRecord` (logger; ``on_evaluation(step, mean, std)`` is called
+    after each evaluation is recorded). Bad config values raise ``ValueError`` before anything is
     written to ``run_dir``; ``None`` creates a new one (:func:`new_run_dir`) once the
     pieces are built. The run directory's lock is held until :meth:`close`
     (:class:`RunLockedError` when another process holds it); a stop request left in it
@@ -212,10 +212,8 @@ class Trainer:
         # run's own generator; the global ones, seeded above, only initialise the networks
         # (and draw TD3's target noise inside its loss).
         self.generator = torch.Generator(self.device).manual_seed(config.seed)
-        self.buffer = TensorDictReplayBuffer(
-            storage=LazyTensorStorage(config.replay.capacity, device=self.device),
-            batch_size=config.replay.batch_size,
-            generator=self.generator,
+        self.buffer = UniformReplayBuffer(
+            config.replay.capacity, config.replay.batch_size, self.device, self.generator
         )
         for env in self.envs:
             env.append_transform(EpisodeReplay())
@@ -402,7 +400,7 @@ class Trainer:
         observations; the normaliser's statistics take the next observations), count the
         env steps, log ended episodes."""
         stored = transition.select(*self.transition_keys)
-        self.buffer.extend(stored.unsqueeze(0) if stored.batch_dims == 0 else stored)
+        self.buffer.add(stored) if stored.batch_dims == 0 else self.buffer.extend(stored)
         if self.algorithm.normalizer is not None:
             self.algorithm.normalizer.update(transition["next", "observation"])
         self.step += transition.numel()
