@@ -274,15 +274,21 @@ def test_normalizer_matches_sb3_and_restores_exactly():
     torch.testing.assert_close(normalizer.var, torch.from_numpy(reference.var))
     assert normalizer.count.item() == pytest.approx(reference.count)
     restored = RunningNormalizer(4)
+    probe = torch.randn(5, 4, generator=generator) * 100
+    assert torch.equal(restored(probe), probe.clamp(-10, 10))  # initial: mean 0, std 1
     restored.load_state_dict(normalizer.state_dict())
     for name, buffer in normalizer.state_dict().items():
         assert torch.equal(restored.state_dict()[name], buffer), name
-    probe = torch.randn(5, 4, generator=generator) * 100
-    assert torch.equal(restored(probe), normalizer(probe))
+    assert torch.equal(restored(probe), normalizer(probe))  # the loaded statistics
     assert restored(probe).abs().max() == 10.0  # clipped
     normalizer.update(batches[1])
     restored.update(batches[1])
     assert torch.equal(restored.mean, normalizer.mean) and torch.equal(restored.var, normalizer.var)
+    # the statistics of the moment, in the input's dtype, after each update
+    std = (restored.var + restored.eps).sqrt()
+    for dtype in (torch.float32, torch.float64):
+        expected = ((probe.to(dtype) - restored.mean.to(dtype)) / std.to(dtype)).clamp(-10, 10)
+        assert torch.equal(restored(probe.to(dtype)), expected), dtype
 
 
 def test_normalizer_is_frozen_where_not_updated():

@@ -4,9 +4,11 @@
 module: per-feature running mean and variance (float64 buffers, Chan et al.'s parallel
 update, SB3's initial count ``1e-4``), ``(x - mean) / sqrt(var + 1e-8)`` clipped to
 ``[-10, 10]``. The statistics change only in :meth:`RunningNormalizer.update`, which the
-training loop calls on the observations it collects; everything else (acting,
-evaluation, the update batch) reads them. So they are frozen wherever no one calls
-``update``, and they are the module's ``state_dict``, saved and restored exactly.
+training loop calls on the observations it collects, and in ``load_state_dict``; everything
+else (acting, evaluation, the update batch) reads them, through the mean and standard
+deviation in the input's dtype, computed once after each change. So they are frozen
+wherever no one calls ``update``, and they are the module's ``state_dict``, saved and
+restored exactly.
 
 The replay buffer keeps raw observations and a batch is normalised when it is sampled,
 after hindsight relabelling (whose rewards need raw goals), with the statistics of the
@@ -52,6 +54,9 @@ class RunningNormalizer(nn.Module):
         self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
         self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
         self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
+        # (dtype, device) -> (mean, std) of the statistics of the moment, for forward
+        self._scaling: dict[tuple[torch.dtype, torch.device], tuple[Tensor, Tensor]] = {}
+        self.register_load_state_dict_post_hook(lambda module, keys: module._scaling.clear())
 
     @torch.no_grad()
     def update(self, x: Tensor) -> None:
@@ -64,10 +69,15 @@ class RunningNormalizer(nn.Module):
         self.mean.add_(delta * n / total)
         self.var.copy_(m2 / total)
         self.count.copy_(total)
+        self._scaling.clear()
 
     def forward(self, x: Tensor) -> Tensor:
         """``x`` normalised and clipped, in ``x``'s dtype."""
-        mean, std = self.mean.to(x.dtype), (self.var + self.eps).sqrt().to(x.dtype)
+        key = (x.dtype, self.mean.device)
+        if key not in self._scaling:
+            std = (self.var + self.eps).sqrt()
+            self._scaling[key] = (self.mean.to(x.dtype), std.to(x.dtype))
+        mean, std = self._scaling[key]
         return ((x - mean) / std).clamp(-self.clip, self.clip)
 
     def as_module(self, key: NestedKey = "observation") -> TensorDictModule:
