@@ -1,6 +1,10 @@
 """The updaters' fast path: the compiled whole update equals the eager one; device checks."""
 
+import json
+import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -44,6 +48,34 @@ def test_compiled_update_matches_eager_for_several_updates() -> None:
         torch.testing.assert_close(actual[key], value, rtol=1e-5, atol=1e-6, msg=key)
     initial = state(Updater(make_loss()))
     assert not all(torch.equal(initial[key], expected[key]) for key in initial)  # they moved
+
+
+# One compiled update in a fresh process; prints its AOT autograd cache counters.
+CACHE_PROBE = """
+import json
+from torch._dynamo.utils import counters
+from test_tqc_loss import make_batch, make_loss
+from tqc_rl.update import Updater
+Updater(make_loss(), compile=True).step(make_batch())
+print(json.dumps(dict(counters["aot_autograd"])))
+"""
+
+
+@pytest.mark.xdist_group("compile")
+def test_a_new_process_takes_the_compiled_loss_from_the_compiler_cache(tmp_path) -> None:
+    """The loss's graph (with the quantile Huber's custom autograd function) is cached."""
+    env = {**os.environ, "TORCHINDUCTOR_CACHE_DIR": str(tmp_path),
+           "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), *sys.path])}  # fmt: skip
+
+    def counters() -> dict[str, int]:
+        probe = subprocess.run([sys.executable, "-c", CACHE_PROBE], env=env, check=True,
+                               capture_output=True, text=True)  # fmt: skip
+        return json.loads(probe.stdout.splitlines()[-1])
+
+    first, second = counters(), counters()
+    assert first.get("autograd_cache_saved", 0) >= 1 and "autograd_cache_bypass" not in first
+    assert second.get("autograd_cache_hit") == first["autograd_cache_saved"], second
+    assert "autograd_cache_miss" not in second and "autograd_cache_bypass" not in second
 
 
 def test_cudagraphs_need_a_cuda_loss() -> None:

@@ -9,6 +9,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import CudaGraphModule
 from torch import Tensor, nn
+from torch._functorch import config as functorch_config
 from torchrl.objectives import LossModule, SoftUpdate
 
 from tqc_rl.modules import reset_parameters
@@ -48,6 +49,21 @@ def graph_replay(
     if not cudagraphs:
         return update
     return CudaGraphModule(update, in_keys=[], out_keys=[], warmup=CUDAGRAPH_WARMUP)
+
+
+def compile_update(fn: Callable) -> Callable:
+    """``torch.compile(fn)`` (a loss or an update), its AOT autograd graphs cacheable.
+
+    Sets ``torch._functorch.config.autograd_cache_allow_custom_autograd_functions``
+    (process-wide): a graph that holds a custom autograd function (the quantile Huber's
+    hand-written backward, :func:`~tqc_rl.objectives.functional.quantile_huber_loss`) is
+    otherwise never put in the AOT autograd cache, and every process traces its joint
+    graph again, about 1.5 s of a FetchReach run's start (docs/performance.md). Caching it
+    is safe: dynamo traces the function's forward and backward into the graph, which is
+    the cache key, so an edited backward is a cache miss.
+    """
+    functorch_config.autograd_cache_allow_custom_autograd_functions = True
+    return torch.compile(fn)
 
 
 def _check_delay(name: str, value: int) -> None:
@@ -166,7 +182,7 @@ class Updater:
         self.target_pairs = soft_update_pairs(TensorDict.from_module(loss))
         self.lerp_weight = 1.0 - self.target_updater.eps if self.target_updater else 0.0
         self.critic_params = groups[1]["params"]
-        self._loss = torch.compile(loss) if compile else loss
+        self._loss = compile_update(loss) if compile else loss
         self._variants = [self._update] + ([self._update_critics] if actor_delay > 1 else [])
         self._capture()
 
@@ -298,8 +314,8 @@ class TD3Updater(Updater):
         super().__init__(loss, actor_lr=actor_lr, critic_lr=critic_lr, tau=tau,
                          weight_decay=weight_decay, adam_beta1=adam_beta1)  # fmt: skip
         self.policy_delay = policy_delay
-        self._qvalue_loss = torch.compile(loss.qvalue_loss) if compile else loss.qvalue_loss
-        self._actor_loss = torch.compile(loss.actor_loss) if compile else loss.actor_loss
+        self._qvalue_loss = compile_update(loss.qvalue_loss) if compile else loss.qvalue_loss
+        self._actor_loss = compile_update(loss.actor_loss) if compile else loss.actor_loss
 
     def step(self, batch: TensorDictBase) -> TensorDict:
         """Apply one critic update (and, when due, the actor and target updates).
@@ -380,7 +396,7 @@ class VectorizedUpdater:
         self.optimizer = torch.optim.Adam(groups)
         self._load_seed_optimizers([updater.optimizer for updater in updaters])
         self.target_pairs = soft_update_pairs(self.params)
-        self._compiled = torch.compile(self._update) if compile else self._update
+        self._compiled = compile_update(self._update) if compile else self._update
         self._run = graph_replay(self._compiled, self.cudagraphs)
 
     def _load_seed_optimizers(self, optimizers: Sequence[torch.optim.Optimizer]) -> None:
