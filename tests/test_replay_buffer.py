@@ -60,6 +60,8 @@ def test_writes_and_samples_equal_torchrls_through_wrapping():
             assert_same_state(torchrl.sample().to_dict(), ours.sample().to_dict(), "sample")
         assert_same_state(filled_state(torchrl), filled_state(ours), "after sampling")
         assert len(ours) == min(written, CAPACITY) and ours.write_count == written
+        for name in ("_last_cursor_index", "_mutation_revision"):  # not in the state dict
+            assert getattr(ours.storage, name) == getattr(torchrl.storage, name), name
     assert written > 2 * CAPACITY
 
 

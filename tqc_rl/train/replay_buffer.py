@@ -64,25 +64,27 @@ class UniformReplayBuffer(TensorDictReplayBuffer):
             return super().extend(data, **kwargs)
         count, cursor = data.shape[0], self._writer._cursor
         slots = torch.arange(cursor, cursor + count) % self._storage.max_size
-        self._write(data, slots.to(self._storage.device), count)
+        self._write(data, slots, count)
         return slots
 
     def _write(self, data: TensorDictBase, slots: int | Tensor, count: int) -> None:
         """What TorchRL's round-robin extend does to this buffer, for ``count`` writes of
-        ``data`` at ``slots`` (the writer's cursor on)."""
+        ``data`` at ``slots`` (an int or a CPU tensor: the writer's cursor on)."""
         storage, writer = self._storage, self._writer
         stored = storage._storage
         if data.device != stored.device:
             data = data.to(stored.device)
         keys = self._keys(stored)
         values = [data[key] for key in keys]  # a missing key raises KeyError before any write
+        index = torch.as_tensor(slots, device=stored.device)
         for key, value in zip(keys, values):
-            stored.get(key)[slots] = value
-        stored.get("index")[slots] = slots if isinstance(slots, Tensor) else torch.tensor(slots)
+            stored.get(key)[index] = value
+        stored.get("index")[index] = index
         writer._cursor = (writer._cursor + count) % storage.max_size
         writer._write_count += count
-        storage._set_last_cursor(slots)
+        storage._set_last_cursor(slots)  # on the CPU: no device sync
         storage._len = min(storage._len + count, storage.max_size)
+        storage._bump_mutation_revision()
         self._notify_replay_state_change()
 
     def _keys(self, stored: TensorDictBase) -> tuple[NestedKey, ...]:
