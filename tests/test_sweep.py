@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -16,8 +17,16 @@ import pytest
 
 from tqc_rl.cli import main
 from tqc_rl.sweep import cli as sweep_cli
+from tqc_rl.sweep import runner
 from tqc_rl.sweep.plan import expand_sweep, parse_grid, write_manifest
-from tqc_rl.sweep.results import ERROR_FILE, RunState, read_manifest, run_state, write_report
+from tqc_rl.sweep.results import (
+    ERROR_FILE,
+    RUNNING_FILE,
+    RunState,
+    read_manifest,
+    run_state,
+    write_report,
+)
 from tqc_rl.sweep.runner import METRIC, TUNE_DIR, _StopRequest, experiment_name, pack_runs
 from tqc_rl.train.checkpoint import load_checkpoint
 from tqc_rl.train.config import apply_overrides, parse_seeds
@@ -258,6 +267,37 @@ def test_a_signal_asks_runs_to_stop_then_tune_and_a_second_one_aborts(
     with _StopRequest() as stop:
         install_tune_like_handler(caught)  # a run that no signal stopped
     assert stop.signal_number is None and caught == [signal.SIGUSR1]
+
+
+def test_a_signal_waits_for_the_runs_training_in_this_launch_to_checkpoint(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    """Tune is stopped only once the trial that is training has seen its stop request and
+    ended (its running marker removed); a marker an earlier launch left is not waited for."""
+    monkeypatch.setattr(runner, "STOP_CHECKPOINT_WAIT_S", 30.0)
+    training, stale = tmp_path / "training", tmp_path / "stale"
+    for run_dir in (training, stale):
+        run_dir.mkdir()
+    (stale / RUNNING_FILE).write_text("{}")
+    os.utime(stale / RUNNING_FILE, (0, 0))  # left by a killed launch
+    events: list[str] = []
+
+    def trial() -> None:  # the run's loop: sees the request, checkpoints, ends
+        while read_stop_request(training) is None:
+            time.sleep(0.01)
+        time.sleep(0.5)
+        events.append("checkpointed")
+        (training / RUNNING_FILE).unlink()
+
+    with _StopRequest([training, stale]):
+        signal.signal(signal.SIGUSR1, lambda signum, frame: events.append("tune stopped"))
+        (training / RUNNING_FILE).write_text("{}")  # its trial started in this launch
+        worker = threading.Thread(target=trial)
+        worker.start()
+        start = time.monotonic()
+        os.kill(os.getpid(), signal.SIGINT)
+        worker.join()
+    assert events == ["checkpointed", "tune stopped"] and time.monotonic() - start < 10
 
 
 def test_an_aborted_sweep_says_where_its_runs_resume(

@@ -12,9 +12,10 @@ retries a failed trial, which resumes from the run's checkpoint. A trial holds i
 directory's lock (:func:`tqc_rl.train.rundir.hold_run`); a run that another process
 holds fails its trial with :class:`RunLockedError`, its files untouched, and is reported
 as ``in use``. The first SIGINT or SIGTERM writes a stop request in every unfinished run
-directory (each trial's loop checkpoints at its next check and waits) and then stops the
-experiment through Tune (SIGUSR1, Tune's handler): Tune saves its state and ends the
-trials' workers, and a re-launch resumes each run from the step it reached.
+directory (each trial's loop checkpoints at its next check and waits), waits for the
+training runs' checkpoints and then stops the experiment through Tune (SIGUSR1, Tune's
+handler): Tune saves its state and ends the trials' workers, and a re-launch resumes each
+run from the step it reached.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import os
 import shutil
 import signal
 import socket
+import sys
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -58,6 +60,7 @@ TUNE_DIR = "tune"  # <results>/<recipe>/tune/<experiment name>: Tune's bookkeepi
 METRIC = "return_mean"  # what each trial reports per evaluation, with "step" and "return_std"
 STALE_LOCK_WAIT_S = 30.0  # how long stopped trials' workers may take to release their runs
 STOPPED_TRIAL_WAIT_S = 120.0  # how long a trial stopped by a stop request waits for Tune
+STOP_CHECKPOINT_WAIT_S = 120.0  # how long an interrupted sweep waits for its runs' checkpoints
 
 
 def import_ray() -> Any:
@@ -253,17 +256,21 @@ def _error_text(error: BaseException) -> str:
 
 class _StopRequest:
     """The first SIGINT or SIGTERM: a stop request in each of ``run_dirs`` (unfinished ones),
-    then SIGUSR1 to stop Tune (its SIGINT handler is off, ``TUNE_DISABLE_SIGINT_HANDLER``);
-    a second signal, or one before Tune installed its SIGUSR1 handler, raises
-    ``KeyboardInterrupt``. ``signal_number``: the first signal."""
+    a wait for the runs training in this launch to checkpoint (:func:`_await_stopped_runs`),
+    then SIGUSR1 to stop Tune (its SIGINT handler is off, ``TUNE_DISABLE_SIGINT_HANDLER``),
+    which ends the trials' workers; a second signal (also during the wait), or one before
+    Tune installed its SIGUSR1 handler, raises ``KeyboardInterrupt``. ``signal_number``:
+    the first signal."""
 
     def __init__(self, run_dirs: Sequence[Path] = ()) -> None:
         self.signal_number: int | None = None
         self.run_dirs = list(run_dirs)
         self._previous: dict[int, Any] = {}
         self._tune_sigint: str | None = None
+        self._started = time.time()  # the launch: older running markers are stale
 
     def __enter__(self) -> _StopRequest:
+        self._started = time.time()
         self._tune_sigint = os.environ.get("TUNE_DISABLE_SIGINT_HANDLER")
         os.environ["TUNE_DISABLE_SIGINT_HANDLER"] = "1"
         if threading.current_thread() is threading.main_thread():
@@ -278,9 +285,14 @@ class _StopRequest:
         if self.signal_number is not None or signal.getsignal(signal.SIGUSR1) == signal.SIG_DFL:
             raise KeyboardInterrupt
         self.signal_number = signum
-        for run_dir in self.run_dirs:
-            if run_dir.is_dir() and run_state(run_dir) is not RunState.COMPLETED:
-                write_stop_request(run_dir, signum)
+        requested = [
+            run_dir
+            for run_dir in self.run_dirs
+            if run_dir.is_dir() and run_state(run_dir) is not RunState.COMPLETED
+        ]
+        for run_dir in requested:
+            write_stop_request(run_dir, signum)
+        _await_stopped_runs(requested, since=self._started)
         signal.raise_signal(signal.SIGUSR1)
 
     def __exit__(self, *exc: object) -> None:
@@ -290,6 +302,30 @@ class _StopRequest:
             os.environ.pop("TUNE_DISABLE_SIGINT_HANDLER", None)
         else:
             os.environ["TUNE_DISABLE_SIGINT_HANDLER"] = self._tune_sigint
+
+
+def _await_stopped_runs(run_dirs: Sequence[Path], since: float) -> None:
+    """Wait, up to ``STOP_CHECKPOINT_WAIT_S``, until no run in ``run_dirs`` trains any more: each
+    trial's ``sweep_running.json`` marker written at or after ``since`` (this launch's) is
+    removed once its loop has seen the stop request and checkpointed, or has ended.
+
+    Without it, Tune could end a trial's worker while its loop is between two stop checks
+    (an evaluation), before its checkpoint: the run would go back to its last periodic one.
+    """
+    deadline = time.monotonic() + STOP_CHECKPOINT_WAIT_S
+
+    def training(run_dir: Path) -> bool:
+        try:
+            return (run_dir / RUNNING_FILE).stat().st_mtime >= since
+        except FileNotFoundError:
+            return False
+
+    waiting = [run_dir for run_dir in run_dirs if training(run_dir)]
+    if waiting:
+        print(f"stopping: waiting up to {STOP_CHECKPOINT_WAIT_S:.0f} s for {len(waiting)} "
+              "run(s) to save a checkpoint (a second Ctrl-C aborts)", file=sys.stderr)  # fmt: skip
+    while any(training(run_dir) for run_dir in waiting) and time.monotonic() < deadline:
+        time.sleep(0.1)
 
 
 @contextmanager
