@@ -127,11 +127,6 @@ def measure(libs: Sequence[str], *, rounds: int, updates: int, warmup: int, step
     return results
 
 
-class _CostParser(_Parser):
-    def error(self, message: str) -> None:  # one line, exit code 2
-        self.exit(2, f"bench.efficient_cost: error: {message}\n")
-
-
 def _non_negative(text: str) -> int:
     value = int(text)
     if value < 0:
@@ -140,7 +135,7 @@ def _non_negative(text: str) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = _CostParser(prog="python -m bench.efficient_cost", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="python -m bench.efficient_cost", description=__doc__.splitlines()[0])
     add = parser.add_argument
     add("--libs", type=_choices(LIBS, "lib"), default=list(LIBS))
     add("--rounds", type=_positive, default=3)

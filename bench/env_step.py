@@ -111,13 +111,8 @@ def measure(tasks: Sequence[str], rounds: int, steps: int) -> dict[str, dict[str
     return results
 
 
-class _StepParser(_Parser):
-    def error(self, message: str) -> None:  # one line, exit code 2
-        self.exit(2, f"bench.env_step: error: {message}\n")
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = _StepParser(prog="python -m bench.env_step", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="python -m bench.env_step", description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", type=_choices(TASKS, "task"), default=["Hopper-v5",
                         "FetchReach-v4"])  # fmt: skip
     parser.add_argument("--rounds", type=_positive, default=5)

@@ -468,13 +468,8 @@ def plot_task(out: Path, task: str, rows: list[list[Any]]) -> None:
 
 
 # --------------------------------------------------------------------------- CLI
-class _GoalParser(_Parser):
-    def error(self, message: str) -> None:  # one line, exit code 2
-        self.exit(2, f"bench.goals: error: {message}\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    parser = _GoalParser(prog="python -m bench.goals", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="python -m bench.goals", description=__doc__.splitlines()[0])
     default = GoalSettings()
     add = add_plan_arguments(parser, list(TASKS), DEFAULT_TASKS, LIBS, default, "goals",
                              steps_help="default: the zoo entry's n_timesteps")  # fmt: skip

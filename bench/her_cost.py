@@ -7,7 +7,8 @@ rl-baselines3-zoo's TQC on FetchReach/PandaReach: actor and critic ``[64, 64]``,
 holds 20 000 transitions (the zoo's run length) of 50-step episodes. Timed, interleaved
 round by round, medians over rounds, each per batch:
 
-* ``sample``: ``buffer.sample()`` (the loop draws its batch anyway);
+* ``sample``: ``buffer.sample()`` of the loop's replay buffer
+  (:class:`~tqc_rl.train.replay_buffer.UniformReplayBuffer`; the loop draws its batch anyway);
 * ``clone``: ``batch.clone()``, which the two below include (they change the batch);
 * ``relabel``: :meth:`~tqc_rl.goals.HindsightRelabeller.relabel` of that batch with the
   on-device threshold reward;
@@ -33,11 +34,12 @@ from collections.abc import Callable
 
 import torch
 from tensordict import TensorDict
-from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import Bounded
 
 from tqc_rl.goals import HindsightRelabeller, RunningNormalizer, distance_threshold_reward
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.config import TrainConfig, apply_overrides
+from tqc_rl.train.replay_buffer import UniformReplayBuffer
 
 OBS, GOAL, ACT, EPISODE, STORED, BATCH = 6, 3, 3, 50, 20_000, 256
 ZOO_REACH = [
@@ -52,8 +54,9 @@ ZOO_REACH = [
 ]
 
 
-def goal_buffer(device: str, seed: int = 0) -> TensorDictReplayBuffer:
-    """A replay of :data:`STORED` random goal transitions in 50-step episodes."""
+def goal_buffer(device: str, seed: int = 0) -> UniformReplayBuffer:
+    """The loop's replay buffer holding :data:`STORED` random goal transitions in 50-step
+    episodes."""
     generator = torch.Generator().manual_seed(seed)
     n = STORED
     step = torch.arange(n).remainder(EPISODE).unsqueeze(-1)
@@ -76,10 +79,7 @@ def goal_buffer(device: str, seed: int = 0) -> TensorDictReplayBuffer:
         },
         batch_size=[n],
     )
-    storage = LazyTensorStorage(n, device=torch.device(device))
-    buffer = TensorDictReplayBuffer(
-        storage=storage, batch_size=BATCH, generator=torch.Generator().manual_seed(seed)
-    )
+    buffer = UniformReplayBuffer(n, BATCH, device, torch.Generator().manual_seed(seed))
     buffer.extend(data)
     return buffer
 

@@ -792,8 +792,11 @@ def plot_task(out: Path, task: str, rows: list[list[Any]]) -> None:
 
 # --------------------------------------------------------------------------- CLI
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit code 2
-        self.exit(2, f"bench.learning: error: {message}\n")
+    """A bench's parser (``prog="python -m bench.<name>"``): bad input is one line naming
+    ``bench.<name>``, exit code 2."""
+
+    def error(self, message: str) -> None:
+        self.exit(2, f"{self.prog.removeprefix('python -m ')}: error: {message}\n")
 
 
 def _positive(text: str) -> int:
