@@ -58,9 +58,9 @@ def compile_update(fn: Callable) -> Callable:
     (process-wide): a graph that holds a custom autograd function (the quantile Huber's
     hand-written backward, :func:`~tqc_rl.objectives.functional.quantile_huber_loss`) is
     otherwise never put in the AOT autograd cache, and every process traces its joint
-    graph again, about 1.5 s of a FetchReach run's start (docs/performance.md). Caching it
-    is safe: dynamo traces the function's forward and backward into the graph, which is
-    the cache key, so an edited backward is a cache miss.
+    graph again: about 2 s of a new process's start at the Reach sizes
+    (docs/performance.md). Caching it is safe: dynamo traces the function's forward and
+    backward into the graph, which is the cache key, so an edited backward is a cache miss.
     """
     functorch_config.autograd_cache_allow_custom_autograd_functions = True
     return torch.compile(fn)

@@ -6,11 +6,11 @@ its state, checkpoints (:class:`~tqc_rl.train.replay_store.ReplayShards`) and co
 TorchRL's. Once its storage exists (after the first write) and while no transform is
 appended, :meth:`~UniformReplayBuffer.add`, :meth:`~UniformReplayBuffer.extend` and
 :meth:`~UniformReplayBuffer.sample` skip TorchRL's per-call machinery (locks, readiness
-notifications, the sampler and writer dispatch, collation: about 2/3 of a small
-transition's write or a 256-row sample on CPU) and do what it does on this configuration
-directly: the same slots written, the same writer, storage and counter state, the same
-indices drawn from the same generator, the same batch. ``tests/test_replay_buffer.py``
-checks each against ``TensorDictReplayBuffer`` itself.
+notifications, the sampler and writer dispatch, collation: about 60% of a small
+transition's write and 45% of a 256-row sample on CPU, docs/performance.md) and do what
+it does on this configuration directly: the same slots written, the same writer, storage
+and counter state, the same indices drawn from the same generator, the same batch.
+``tests/test_replay_buffer.py`` checks each against ``TensorDictReplayBuffer`` itself.
 """
 
 from __future__ import annotations
