@@ -30,19 +30,26 @@ def transitions(count: int, start: int) -> TensorDict:
     )
 
 
-def pair(seed: int = 0) -> tuple[TensorDictReplayBuffer, UniformReplayBuffer]:
-    """TorchRL's buffer and ours, alike, each with its own generator seeded ``seed``."""
+def pair(seed: int = 0, device: str = "cpu") -> tuple[TensorDictReplayBuffer, UniformReplayBuffer]:
+    """TorchRL's buffer and ours on ``device``, alike, each with its own generator there
+    seeded ``seed``."""
     torchrl = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(CAPACITY),
+        storage=LazyTensorStorage(CAPACITY, device=device),
         batch_size=BATCH,
-        generator=torch.Generator().manual_seed(seed),
+        generator=torch.Generator(device).manual_seed(seed),
     )
-    ours = UniformReplayBuffer(CAPACITY, BATCH, generator=torch.Generator().manual_seed(seed))
+    ours = UniformReplayBuffer(CAPACITY, BATCH, device,
+                               torch.Generator(device).manual_seed(seed))  # fmt: skip
     return torchrl, ours
 
 
-def test_writes_and_samples_equal_torchrls_through_wrapping():
-    torchrl, ours = pair()
+CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=CUDA)])
+def test_writes_and_samples_equal_torchrls_through_wrapping(device):
+    """CPU transitions into a storage on ``device`` (the loop's case on a GPU)."""
+    torchrl, ours = pair(device=device)
     written = 0
     # single adds and extends of 1-3, until the storage has wrapped twice
     for step, count in enumerate([1, 3, 1, 1, 2, 3, 1, 3, 2, 1, 3, 1]):
