@@ -3,6 +3,7 @@ isolation, the delayed TD3 schedule, TorchRL critic swap, bad input, named-varia
 
 from __future__ import annotations
 
+import copy
 import re
 from pathlib import Path
 
@@ -492,6 +493,22 @@ def test_td3_updater_delays_actor_and_targets(policy_delay: int) -> None:
     restored = TD3Updater(LOSS_FACTORIES["QTD3"](), policy_delay=policy_delay)
     restored.load_state_dict(updater.state_dict())
     assert restored.critic_steps == updater.critic_steps == 2 * policy_delay + 1
+
+
+def test_td3_updaters_target_step_is_torchrls_soft_update() -> None:
+    """The delayed target update equals ``SoftUpdate.step`` of the targets before it toward
+    the sources after the optimizer step, bit for bit."""
+    torch.manual_seed(0)
+    loss = LOSS_FACTORIES["QTD3"]()
+    updater = TD3Updater(loss, policy_delay=1, tau=0.3)
+    reference = copy.deepcopy(loss)  # its targets: the ones before the step
+    soft_update = SoftUpdate(reference, tau=0.3)  # (built before: it copies sources to targets)
+    updater.step(make_batch())
+    for name in ("actor_network_params", "qvalue_network_params"):
+        getattr(reference, name).update_(getattr(loss, name).detach())  # the new sources
+    soft_update.step()
+    for name in ("target_actor_network_params", "target_qvalue_network_params"):
+        assert torch.equal(_flat(getattr(loss, name)), _flat(getattr(reference, name))), name
 
 
 def test_plain_updater_updates_td3_loss_every_step() -> None:

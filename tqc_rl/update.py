@@ -178,7 +178,8 @@ class Updater:
                                           capturable=cudagraphs, **decay)  # fmt: skip
         self.target_updater = SoftUpdate(loss, tau=tau) if loss.delay_qvalue else None
         # SoftUpdate's pairs and own weight, 1 - (1 - tau), stepped as one foreach lerp_
-        # (bit for bit its step); target_updater stays, TorchRL's way to step the same pairs
+        # (bit for bit its step, here and in TD3Updater); target_updater stays, TorchRL's way
+        # to step the same pairs
         self.target_pairs = soft_update_pairs(TensorDict.from_module(loss))
         self.lerp_weight = 1.0 - self.target_updater.eps if self.target_updater else 0.0
         self.critic_params = groups[1]["params"]
@@ -332,8 +333,8 @@ class TD3Updater(Updater):
         self.optimizer.zero_grad(set_to_none=True)
         total.backward()
         self.optimizer.step()
-        if update_actor and self.target_updater is not None:
-            self.target_updater.step()
+        if update_actor:
+            lerp(*self.target_pairs, self.lerp_weight)
         out = {"loss_qvalue": loss_qvalue, "loss_actor": loss_actor, **metadata}
         return TensorDict(out, batch_size=[]).detach()
 

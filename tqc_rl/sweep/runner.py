@@ -267,7 +267,7 @@ class _StopRequest:
         self.run_dirs = list(run_dirs)
         self._previous: dict[int, Any] = {}
         self._tune_sigint: str | None = None
-        self._started = time.time()  # the launch: older running markers are stale
+        self._started = 0.0  # when entered: the launch (older running markers are stale)
 
     def __enter__(self) -> _StopRequest:
         self._started = time.time()

@@ -400,7 +400,10 @@ class Trainer:
         observations; the normaliser's statistics take the next observations), count the
         env steps, log ended episodes."""
         stored = transition.select(*self.transition_keys)
-        self.buffer.add(stored) if stored.batch_dims == 0 else self.buffer.extend(stored)
+        if stored.batch_dims == 0:
+            self.buffer.add(stored)
+        else:
+            self.buffer.extend(stored)
         if self.algorithm.normalizer is not None:
             self.algorithm.normalizer.update(transition["next", "observation"])
         self.step += transition.numel()
