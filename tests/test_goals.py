@@ -16,6 +16,7 @@ from tqc_rl.goals import (
     success_rate,
 )
 from tqc_rl.goals.her import goal_sources
+from tqc_rl.train.replay_buffer import UniformReplayBuffer
 
 GOAL = 2  # goal size of the hand-made episodes
 DESIRED = [50.0, 50.0]  # their desired goal
@@ -31,12 +32,19 @@ def reward_fn(achieved_goal, desired_goal):
 
 
 def hand_made_buffer(
-    lengths: list[int], capacity: int, last_running: bool = False, unmarked: tuple = ()
+    lengths: list[int],
+    capacity: int,
+    last_running: bool = False,
+    unmarked: tuple = (),
+    generator: torch.Generator | None = None,
 ):
     """A buffer written with consecutive episodes of ``lengths`` (the last one still
     running when ``last_running``; those numbered in ``unmarked`` end without a done flag,
     as when the loop drops a non-finite step and resets); write ``w`` reaches
-    ``achieved(w)``. Returns the buffer and each write's episode (its write numbers)."""
+    ``achieved(w)``. Returns the buffer and each write's episode (its write numbers).
+
+    TorchRL's buffer, or with ``generator`` the loop's ``UniformReplayBuffer`` drawing
+    from it."""
     rows, episodes, write = [], [], 0
     for number, length in enumerate(lengths):
         episode = list(range(write, write + length))
@@ -67,7 +75,10 @@ def hand_made_buffer(
         },
         batch_size=[n],
     )
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=4)
+    if generator is None:
+        buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity), batch_size=4)
+    else:
+        buffer = UniformReplayBuffer(capacity, batch_size=6, generator=generator)
     buffer.extend(data)
     return buffer, episodes
 
@@ -230,6 +241,48 @@ def test_sample_relabels_a_buffer_batch():
     relabeller = HindsightRelabeller(reward_fn, GOAL, max_episode_steps=5, strategy="final")
     batch = relabeller.sample(buffer, torch.Generator().manual_seed(0))
     assert batch.batch_size == torch.Size([4]) and batch["observation"].shape == (4, 3)
+
+
+def reached(achieved_goal, desired_goal):
+    return reward_fn(achieved_goal, desired_goal) > -3
+
+
+@pytest.mark.parametrize(
+    "strategy, terminates, normalize, envs, compile",
+    [("future", False, False, 1, False), ("final", True, True, 1, False),
+     ("episode", True, False, 2, False), ("future", False, True, 2, False),
+     ("future", True, True, 1, True)],
+)  # fmt: skip
+def test_sampling_from_the_loops_buffer_in_one_call_is_the_three_steps(
+    strategy, terminates, normalize, envs, compile
+):
+    """``sample`` from a ``UniformReplayBuffer`` (one gather-relabel-normalise call, here
+    compiled or not) gives the batch that ``buffer.sample()``, ``relabel`` (eager) and
+    ``normalize_batch`` give, bit for bit and key for key, from the same draws."""
+    options = {"max_episode_steps": 5, "strategy": strategy, "num_envs": envs,
+               "terminated_fn": reached if terminates else None}  # fmt: skip
+    fused, steps = (HindsightRelabeller(reward_fn, GOAL, compile=flag, **options)
+                    for flag in (compile, False))  # fmt: skip
+    normalizer = None
+    if normalize:
+        normalizer = RunningNormalizer(3)
+        normalizer.update(torch.randn(20, 3, generator=torch.Generator().manual_seed(1)) * 9)
+    generator = torch.Generator().manual_seed(2)
+    buffer, _ = hand_made_buffer([3, 5, 1, 4, 2, 3], capacity=14, last_running=True,
+                                 generator=generator)  # fmt: skip
+    for _ in range(3):
+        state = generator.get_state()
+        batch = fused.sample(buffer, generator, normalizer)
+        after = generator.get_state()
+        generator.set_state(state)
+        expected = steps.relabel(buffer.sample(), buffer, generator)
+        if normalizer is not None:
+            normalizer.normalize_batch(expected)
+        assert torch.equal(generator.get_state(), after)  # the same draws
+        assert list(batch.keys(True, True)) == list(expected.keys(True, True))
+        for key, value in expected.items(True, True):
+            assert torch.equal(batch.get(key), value), key
+    assert buffer.stats()["sample_calls"] == 6  # each counted, as TorchRL counts them
 
 
 @pytest.mark.parametrize(

@@ -74,13 +74,13 @@ def test_writes_and_samples_equal_torchrls_through_wrapping(device):
 
 def test_the_first_write_and_a_transform_go_through_torchrl():
     torchrl, ours = pair()
-    assert not ours._direct()  # no storage before the first write
+    assert not ours.direct  # no storage before the first write
     ours.add(transitions(1, 0)[0])
     torchrl.extend(transitions(1, 0))
-    assert ours._direct()
+    assert ours.direct
     for buffer in (torchrl, ours):
         buffer.append_transform(RenameTransform(["observation"], ["renamed"]))
-    assert not ours._direct()
+    assert not ours.direct
     assert_same_state(torchrl.sample().to_dict(), ours.sample().to_dict(), "transformed sample")
 
 

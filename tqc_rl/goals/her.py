@@ -32,9 +32,11 @@ writes one transition of every env in env order, so env ``i``'s transitions are 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import TransformedEnv
@@ -49,10 +51,16 @@ from tqc_rl.goals.env import (
     is_goal_env,
     max_episode_steps,
 )
+from tqc_rl.goals.normalize import RunningNormalizer, normalized
 from tqc_rl.train.config import HER_STRATEGIES as STRATEGIES
+from tqc_rl.train.replay_buffer import UniformReplayBuffer
 
 # What a transition needs beyond tqc_rl.train.env.TRANSITION_KEYS to be relabelled.
 HER_KEYS = ("step_count", ("next", "achieved_goal"))
+GOAL_KEY, REWARD_KEY = ("next", "achieved_goal"), ("next", "reward")
+OBSERVATION_KEYS = ("observation", ("next", "observation"))  # the goal is their last entries
+TERMINATED_KEY, TRUNCATED_KEY = ("next", "terminated"), ("next", "truncated")
+DONE_KEY = ("next", "done")
 
 
 @dataclass(frozen=True)
@@ -132,9 +140,36 @@ class HindsightRelabeller:
         """The fraction of a batch relabelled: ``1 - 1 / (1 + n_sampled_goal)``."""
         return 1.0 - 1.0 / (1 + self.n_sampled_goal)
 
-    def sample(self, buffer: TensorDictReplayBuffer, generator: torch.Generator) -> TensorDictBase:
-        """``buffer.sample()`` relabelled (:meth:`relabel`; ``buffer`` draws the indices)."""
-        return self.relabel(buffer.sample(), buffer, generator)
+    def sample(
+        self,
+        buffer: TensorDictReplayBuffer,
+        generator: torch.Generator,
+        normalizer: RunningNormalizer | None = None,
+    ) -> TensorDictBase:
+        """``buffer.sample()`` relabelled (:meth:`relabel`; ``buffer`` draws the indices), then,
+        with ``normalizer``, its observations normalised
+        (:meth:`~tqc_rl.goals.RunningNormalizer.normalize_batch`).
+
+        From a :class:`~tqc_rl.train.replay_buffer.UniformReplayBuffer` on its direct path
+        the gather, the relabelling and the normalisation are one call
+        (:func:`sampled_entries`, compiled with ``compile``): the same batch from the same
+        draws, fewer small operations (docs/performance.md).
+        """
+        if not (isinstance(buffer, UniformReplayBuffer) and buffer.direct):
+            batch = self.relabel(buffer.sample(), buffer, generator)
+            return batch if normalizer is None else normalizer.normalize_batch(batch)
+        index = buffer.sample_index()
+        data = buffer.storage._storage
+        device = data.device
+        draws = self._draws(index.shape[0], generator, device)
+        scaling = None
+        if normalizer is not None:
+            scaling = (*normalizer.scaling(data.get("observation").dtype), normalizer.clip)
+        stored = dict(data.items(include_nested=True, leaves_only=True))
+        entries = _compiled_sampled_entries if self.compile else sampled_entries
+        rows = entries(stored, index, torch.tensor(buffer.write_count, device=device), draws,
+                       scaling, goal_dim=self.goal_dim, **self._options(buffer))  # fmt: skip
+        return TensorDict(_nested(rows), batch_size=index.shape, device=device)
 
     def relabel(
         self, batch: TensorDictBase, buffer: TensorDictReplayBuffer, generator: torch.Generator
@@ -145,39 +180,87 @@ class HindsightRelabeller:
         Draws ``2 B`` uniform numbers from ``generator`` whatever the batch: which
         transitions to relabel and where their goals come from.
         """
-        storage = buffer.storage
-        data = storage._storage  # the [capacity] TensorDict (filled once written to)
-        capacity, writes = storage.max_size, buffer.write_count
+        data = buffer.storage._storage  # the [capacity] TensorDict (filled once written to)
         device = data.device
         index = batch["index"].to(device).long()
-        size = index.shape[0]
-        draws = torch.rand(2, size, generator=generator, device=generator.device).to(device)
-        step_count = data.get("step_count").reshape(capacity)
+        options = self._options(buffer)
+        draws = self._draws(index.shape[0], generator, device)
+        step_count = data.get("step_count").reshape(options["capacity"])
+        entries = _compiled_relabelled if self.compile else relabelled
+        # the goal parts of the batch's own observation tensors, overwritten below
+        goal_parts = [batch.get(key)[..., -self.goal_dim :] for key in OBSERVATION_KEYS]
+        terminated = batch.get(TERMINATED_KEY) if self.terminated_fn is not None else None
+        goals, next_goals, reward, terminated = entries(
+            step_count, data.get(GOAL_KEY), index, torch.tensor(buffer.write_count, device=device),
+            draws, *goal_parts, batch.get(GOAL_KEY), batch.get(REWARD_KEY), terminated, **options,
+        )  # fmt: skip
+        for part, new in zip(goal_parts, (goals, next_goals)):
+            part.copy_(new)
+        batch.set(REWARD_KEY, reward)
+        if terminated is not None:
+            batch.set(TERMINATED_KEY, terminated)
+            batch.set(DONE_KEY, terminated | batch.get(TRUNCATED_KEY))
+        return batch
+
+    @staticmethod
+    def _draws(size: int, generator: torch.Generator, device: torch.device) -> Tensor:
+        """``[2, size]`` uniform draws from ``generator``, on ``device``: which transitions
+        to relabel, and where their goals come from."""
+        return torch.rand(2, size, generator=generator, device=generator.device).to(device)
+
+    def _options(self, buffer: TensorDictReplayBuffer) -> dict[str, Any]:
+        """The keyword arguments of :func:`relabelled` for ``buffer`` (its capacity a
+        multiple of ``num_envs``, else ``ValueError``)."""
+        capacity = buffer.storage.max_size
         if capacity % self.num_envs:
             raise ValueError(
                 f"the buffer's capacity must be a multiple of num_envs ({self.num_envs}), "
                 f"got {capacity}"
             )
-        horizon = min(self.max_episode_steps, capacity // self.num_envs - 1)
-        entries = _compiled_relabelled if self.compile else relabelled
-        goal_key, reward_key = ("next", "achieved_goal"), ("next", "reward")
-        # the goal parts of the batch's own observation tensors, overwritten below
-        goal_parts = [batch.get(key)[..., -self.goal_dim :]
-                      for key in ("observation", ("next", "observation"))]  # fmt: skip
-        terminated = batch.get(("next", "terminated")) if self.terminated_fn is not None else None
-        goals, next_goals, reward, terminated = entries(
-            step_count, data.get(goal_key), index, torch.tensor(writes, device=device), draws,
-            *goal_parts, batch.get(goal_key), batch.get(reward_key), terminated,
-            capacity=capacity, horizon=horizon, strategy=self.strategy, stride=self.num_envs,
-            her_ratio=self.her_ratio, reward_fn=self.reward_fn, terminated_fn=self.terminated_fn,
-        )  # fmt: skip
-        for part, new in zip(goal_parts, (goals, next_goals)):
-            part.copy_(new)
-        batch.set(reward_key, reward)
-        if terminated is not None:
-            batch.set(("next", "terminated"), terminated)
-            batch.set(("next", "done"), terminated | batch.get(("next", "truncated")))
-        return batch
+        return {
+            "capacity": capacity,
+            "horizon": min(self.max_episode_steps, capacity // self.num_envs - 1),
+            "strategy": self.strategy,
+            "stride": self.num_envs,
+            "her_ratio": self.her_ratio,
+            "reward_fn": self.reward_fn,
+            "terminated_fn": self.terminated_fn,
+        }
+
+
+def sampled_entries(
+    stored: dict[NestedKey, Tensor],
+    index: Tensor,
+    writes: Tensor,
+    draws: Tensor,
+    scaling: tuple[Tensor, Tensor, float] | None,
+    *,
+    goal_dim: int,
+    capacity: int,
+    **options: Any,
+) -> dict[NestedKey, Tensor]:
+    """The entries of the batch ``[B]`` at the slots ``index`` of the storage's leaves
+    ``stored`` (each ``[capacity, ...]``, with ``step_count``, ``("next",
+    "achieved_goal")`` and ``index``), relabelled as :meth:`HindsightRelabeller.relabel`
+    relabels them (``draws``, ``writes``, ``options``: its :func:`relabelled`'s) and, with
+    ``scaling`` (mean ``[D]``, std ``[D]``, clip), their observations normalised as
+    :class:`~tqc_rl.goals.RunningNormalizer` normalises them."""
+    rows = {key: value[index] for key, value in stored.items()}
+    observations = [rows[key] for key in OBSERVATION_KEYS]
+    terminated = rows[TERMINATED_KEY] if options["terminated_fn"] is not None else None
+    goals, next_goals, reward, terminated = relabelled(
+        stored["step_count"].reshape(capacity), stored[GOAL_KEY], index, writes, draws,
+        *(observation[..., -goal_dim:] for observation in observations), rows[GOAL_KEY],
+        rows[REWARD_KEY], terminated, capacity=capacity, **options,
+    )  # fmt: skip
+    for key, observation, goal in zip(OBSERVATION_KEYS, observations, (goals, next_goals)):
+        observation = torch.cat([observation[..., :-goal_dim], goal], dim=-1)
+        rows[key] = observation if scaling is None else normalized(observation, *scaling)
+    rows[REWARD_KEY] = reward
+    if terminated is not None:
+        rows[TERMINATED_KEY] = terminated
+        rows[DONE_KEY] = terminated | rows[TRUNCATED_KEY]
+    return rows
 
 
 def relabelled(
@@ -265,6 +348,19 @@ def goal_sources(
 
 
 _compiled_relabelled = torch.compile(relabelled, dynamic=False)
+_compiled_sampled_entries = torch.compile(sampled_entries, dynamic=False)
+
+
+def _nested(entries: dict[NestedKey, Tensor]) -> dict[str, Any]:
+    """``entries`` as nested dicts, in their order (a tensordict's key order)."""
+    nested: dict[str, Any] = {}
+    for key, value in entries.items():
+        *parents, name = (key,) if isinstance(key, str) else key
+        node = nested
+        for parent in parents:
+            node = node.setdefault(parent, {})
+        node[name] = value
+    return nested
 
 
 def _wrap(slot: Tensor, capacity: int) -> Tensor:

@@ -71,14 +71,18 @@ class RunningNormalizer(nn.Module):
         self.count.copy_(total)
         self._scaling.clear()
 
-    def forward(self, x: Tensor) -> Tensor:
-        """``x`` normalised and clipped, in ``x``'s dtype."""
-        key = (x.dtype, self.mean.device)
+    def scaling(self, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+        """The mean and standard deviation ``[D]`` of the statistics of the moment, in
+        ``dtype`` (computed once per change of the statistics)."""
+        key = (dtype, self.mean.device)
         if key not in self._scaling:
             std = (self.var + self.eps).sqrt()
-            self._scaling[key] = (self.mean.to(x.dtype), std.to(x.dtype))
-        mean, std = self._scaling[key]
-        return ((x - mean) / std).clamp(-self.clip, self.clip)
+            self._scaling[key] = (self.mean.to(dtype), std.to(dtype))
+        return self._scaling[key]
+
+    def forward(self, x: Tensor) -> Tensor:
+        """``x`` normalised and clipped, in ``x``'s dtype."""
+        return normalized(x, *self.scaling(x.dtype), self.clip)
 
     def as_module(self, key: NestedKey = "observation") -> TensorDictModule:
         """This normaliser overwriting ``key`` of a tensordict (to put before a policy)."""
@@ -96,6 +100,12 @@ class RunningNormalizer(nn.Module):
         return ObservationNorm(
             loc=self.mean.float(), scale=scale.float(), in_keys=[key], standard_normal=True
         )
+
+
+def normalized(x: Tensor, mean: Tensor, std: Tensor, clip: float) -> Tensor:
+    """``(x - mean) / std`` clipped to ``[-clip, clip]``: ``x`` ``[..., D]`` normalised by
+    ``mean`` and ``std`` ``[D]`` (:meth:`RunningNormalizer.scaling`)."""
+    return ((x - mean) / std).clamp(-clip, clip)
 
 
 def normalized_policy(

@@ -336,12 +336,13 @@ class Trainer:
         (under ``"next"``) drawn first, so that the update itself draws nothing and the
         same numbers come out however it runs (eager, compiled, batched over seeds).
         """
-        if self.relabeller is None:
-            batch = self.buffer.sample()
+        normalizer = self.algorithm.normalizer
+        if self.relabeller is not None:
+            batch = self.relabeller.sample(self.buffer, self.generator, normalizer)
         else:
-            batch = self.relabeller.sample(self.buffer, self.generator)
-        if self.algorithm.normalizer is not None:
-            self.algorithm.normalizer.normalize_batch(batch)
+            batch = self.buffer.sample()
+            if normalizer is not None:
+                normalizer.normalize_batch(batch)
         loss = self.algorithm.updater.loss
         if isinstance(loss, MaxEntropyLoss):
             key = loss.tensor_keys.action_noise

@@ -46,13 +46,14 @@ class UniformReplayBuffer(TensorDictReplayBuffer):
         self._stored_keys: tuple[NestedKey, ...] = ()  # the storage's leaves but "index"
         self._keys_of: TensorDictBase | None = None  # the storage tensordict they are of
 
-    def _direct(self) -> bool:
+    @property
+    def direct(self) -> bool:
         """Whether the direct paths apply: the storage exists and no transform is appended."""
         return self._storage.initialized and not len(self._transform)
 
     def add(self, data: TensorDictBase) -> int:
         """Write one transition ``data`` ``[]`` at the writer's cursor; its slot."""
-        if not self._direct():
+        if not self.direct:
             return int(super().extend(data.unsqueeze(0))[0])
         slot = self._writer._cursor
         self._write(data, slot, 1)
@@ -60,7 +61,7 @@ class UniformReplayBuffer(TensorDictReplayBuffer):
 
     def extend(self, data: TensorDictBase, **kwargs) -> Tensor:
         """Write the transitions ``data`` ``[n]`` at the next ``n`` slots; those slots ``[n]``."""
-        if kwargs or not self._direct() or data.batch_dims != 1:
+        if kwargs or not self.direct or data.batch_dims != 1:
             return super().extend(data, **kwargs)
         count, cursor = data.shape[0], self._writer._cursor
         slots = torch.arange(cursor, cursor + count) % self._storage.max_size
@@ -99,11 +100,17 @@ class UniformReplayBuffer(TensorDictReplayBuffer):
         """A batch ``[batch_size]`` drawn uniformly with replacement from the stored
         transitions (TorchRL's ``RandomSampler``: the same draws from the same generator),
         with each one's slot as ``"index"``."""
-        if batch_size is not None or return_info or kwargs or not self._direct():
+        if batch_size is not None or return_info or kwargs or not self.direct:
             return super().sample(batch_size, return_info, **kwargs)
+        return self._storage._storage[self.sample_index()]
+
+    def sample_index(self) -> Tensor:
+        """The slots ``[batch_size]`` of the next batch, drawn and counted as :meth:`sample`
+        draws and counts them (for a caller that gathers the batch itself, on the direct
+        path: :attr:`direct`)."""
         storage = self._storage
         index = torch.randint(0, len(storage), (self._batch_size,), generator=storage._rng,
                               device=storage.device)  # fmt: skip
         self._increment_counter("_sample_call_count_value", 1)
         self._increment_counter("_sampled_item_count_value", self._batch_size)
-        return storage._storage[index]
+        return index
