@@ -10,11 +10,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.figure import Figure
 
 from tqc_rl.train.rundir import METRICS_DIR, read_config
+
+if TYPE_CHECKING:  # imported where a figure is drawn: the CLI starts without matplotlib
+    from matplotlib.figure import Figure
 
 SERIES = ("dropped_atoms_sorted", "dropped_atoms")
 SERIES_TITLES = {
@@ -159,6 +162,8 @@ def plot_atom_groups(groups: Sequence[AtomGroup], output: str | Path | None = No
     Each panel shows, per critic (or per rank once sorted), the mean over seeds of the
     smoothed share with a +-std band. Saved to ``output`` if given.
     """
+    from matplotlib.figure import Figure
+
     figure = Figure(figsize=(4.5 * len(groups), 7.0))
     axes = figure.subplots(len(SERIES), len(groups), squeeze=False, sharex="col")
     for column, group in enumerate(groups):

@@ -15,10 +15,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
-from matplotlib.figure import Figure
 
 from tqc_rl.diagnostics.agent import rollout_policy, value_estimate
 from tqc_rl.diagnostics.montecarlo import (
@@ -34,6 +34,9 @@ from tqc_rl.overrides import differing_keys, flatten
 from tqc_rl.train.config import TrainConfig
 from tqc_rl.train.env import make_gym_env
 from tqc_rl.train.rundir import load_agent
+
+if TYPE_CHECKING:  # imported where a figure is drawn: the CLI starts without matplotlib
+    from matplotlib.figure import Figure
 
 # Config keys that do not change what an agent learns (left out of variant labels).
 _IRRELEVANT_KEY_PREFIXES = ("seed", "device", "num_threads", "logging.", "checkpoint.", "eval.")
@@ -179,6 +182,8 @@ def plot_overestimation(rows: Sequence[PairEstimate], output: str | Path | None 
     """
     groups = group_by_variant(rows)
     positions = np.arange(1, len(groups) + 1)
+    from matplotlib.figure import Figure
+
     figure = Figure(figsize=(max(5.5, 1.8 * len(groups) + 2.5), 4.5))
     delta_axes = figure.add_subplot()
     violins = delta_axes.violinplot(
