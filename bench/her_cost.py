@@ -15,10 +15,13 @@ round by round, medians over rounds, each per batch:
 * ``relabel_env_reward``: the same with panda-gym's own ``compute_reward`` (a NumPy
   round trip), when panda-gym is installed;
 * ``normalize``: :class:`~tqc_rl.goals.RunningNormalizer` on both observations;
+* ``loop_batch``: what the training loop calls instead of the three above,
+  ``relabeller.sample(buffer, generator, normalizer)``: the gather, the relabelling and
+  the normalisation of a new batch in one call (the same batch);
 * ``update``: one TQC update (``Updater.step``).
 
-``--compile`` runs the update and the relabeller's goal search through ``torch.compile``,
-as the goal recipes do. One torch thread, as the recipes.
+``--compile`` runs the update and the relabeller's goal search (and ``loop_batch``)
+through ``torch.compile``, as the goal recipes do. One torch thread, as the recipes.
 
     python -m bench.her_cost [--rounds 7] [--batches 50] [--device cpu] [--compile] [--json]
 """
@@ -109,6 +112,7 @@ def contenders(device: str, compile: bool = False) -> dict[str, Callable[[], obj
         "clone": batch.clone,  # relabel and normalize are timed on a clone of the batch
         "relabel": lambda: relabeller.relabel(batch.clone(), buffer, generator),
         "normalize": lambda: normalizer.normalize_batch(batch.clone()),
+        "loop_batch": lambda: relabeller.sample(buffer, generator, normalizer),
         "update": update,
     }
     if importlib.util.find_spec("panda_gym") is not None:
