@@ -7,6 +7,9 @@ relabelled with probability ``her_ratio = 1 - 1 / (1 + n_sampled_goal)``; its ne
 the ``("next", "achieved_goal")`` of a transition of the same episode, drawn by the
 strategy; the goal part (the last ``goal_dim`` entries) of ``observation`` and
 ``("next", "observation")`` is replaced and the reward recomputed with ``reward_fn``.
+From the loop's :class:`~tqc_rl.train.replay_buffer.UniformReplayBuffer`,
+:meth:`HindsightRelabeller.sample` gathers, relabels and (with a normaliser) normalises a
+batch in one call, :func:`sampled_entries`.
 
 * ``future``: a transition from this one to the episode's end, uniformly (this one
   included);
