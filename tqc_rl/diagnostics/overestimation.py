@@ -180,10 +180,10 @@ def plot_overestimation(rows: Sequence[PairEstimate], output: str | Path | None 
     """Figure 19's layout: per variant, a violin of ``delta`` (blue, its mean a bar) and
     the agents' final returns (red, right axis; the mean a bar). Saved to ``output`` if given.
     """
-    groups = group_by_variant(rows)
-    positions = np.arange(1, len(groups) + 1)
     from matplotlib.figure import Figure
 
+    groups = group_by_variant(rows)
+    positions = np.arange(1, len(groups) + 1)
     figure = Figure(figsize=(max(5.5, 1.8 * len(groups) + 2.5), 4.5))
     delta_axes = figure.add_subplot()
     violins = delta_axes.violinplot(

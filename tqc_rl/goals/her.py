@@ -83,9 +83,10 @@ class HindsightRelabeller:
             relabelled transition's ``terminated`` (and ``done``) are recomputed with it,
             so that the critics do not bootstrap past a reached hindsight goal (nor stop
             at the original goal). ``None`` (default): they are kept as stored.
-        compile: compute the relabelled entries (:func:`relabelled`: the episode-bound
-            search, the goals, rewards and terminations) through ``torch.compile``: the
-            same numbers, a few fused kernels instead of a few dozen small operations.
+        compile: compute the relabelled entries (:func:`relabelled_entries`: the
+            episode-bound search, the goals, rewards and terminations) through
+            ``torch.compile``: the same numbers, a few fused kernels instead of a few dozen
+            small operations.
         num_envs: E, the envs whose transitions the buffer interleaves (see the module
             docstring; the buffer's capacity must be a multiple of it).
     """
@@ -188,21 +189,19 @@ class HindsightRelabeller:
         index = batch["index"].to(device).long()
         options = self._options(buffer)
         draws = self._draws(index.shape[0], generator, device)
-        step_count = data.get("step_count").reshape(options["capacity"])
-        entries = _compiled_relabelled if self.compile else relabelled
-        # the goal parts of the batch's own observation tensors, overwritten below
-        goal_parts = [batch.get(key)[..., -self.goal_dim :] for key in OBSERVATION_KEYS]
-        terminated = batch.get(TERMINATED_KEY) if self.terminated_fn is not None else None
-        goals, next_goals, reward, terminated = entries(
-            step_count, data.get(GOAL_KEY), index, torch.tensor(buffer.write_count, device=device),
-            draws, *goal_parts, batch.get(GOAL_KEY), batch.get(REWARD_KEY), terminated, **options,
-        )  # fmt: skip
-        for part, new in zip(goal_parts, (goals, next_goals)):
-            part.copy_(new)
-        batch.set(REWARD_KEY, reward)
-        if terminated is not None:
-            batch.set(TERMINATED_KEY, terminated)
-            batch.set(DONE_KEY, terminated | batch.get(TRUNCATED_KEY))
+        inputs = (*OBSERVATION_KEYS, GOAL_KEY, REWARD_KEY)
+        if self.terminated_fn is not None:
+            inputs += (TERMINATED_KEY, TRUNCATED_KEY)
+        entries = _compiled_relabelled_entries if self.compile else relabelled_entries
+        new = entries({key: batch.get(key) for key in inputs},
+                      data.get("step_count").reshape(options["capacity"]), data.get(GOAL_KEY),
+                      index, torch.tensor(buffer.write_count, device=device), draws,
+                      goal_dim=self.goal_dim, **options)  # fmt: skip
+        for key, value in new.items():
+            if key in OBSERVATION_KEYS:
+                batch.get(key).copy_(value)  # in place: only the goal entries differ
+            else:
+                batch.set(key, value)
         return batch
 
     @staticmethod
@@ -239,31 +238,56 @@ def sampled_entries(
     scaling: tuple[Tensor, Tensor, float] | None,
     *,
     goal_dim: int,
-    capacity: int,
     **options: Any,
 ) -> dict[NestedKey, Tensor]:
     """The entries of the batch ``[B]`` at the slots ``index`` of the storage's leaves
     ``stored`` (each ``[capacity, ...]``, with ``step_count``, ``("next",
-    "achieved_goal")`` and ``index``), relabelled as :meth:`HindsightRelabeller.relabel`
-    relabels them (``draws``, ``writes``, ``options``: its :func:`relabelled`'s) and, with
+    "achieved_goal")`` and ``index``), relabelled (:func:`relabelled_entries`, whose
+    arguments ``writes``, ``draws``, ``goal_dim`` and ``options`` are) and, with
     ``scaling`` (mean ``[D]``, std ``[D]``, clip), their observations normalised as
     :class:`~tqc_rl.goals.RunningNormalizer` normalises them."""
     rows = {key: value[index] for key, value in stored.items()}
+    step_count = stored["step_count"].reshape(options["capacity"])
+    rows.update(relabelled_entries(rows, step_count, stored[GOAL_KEY], index, writes, draws,
+                                   goal_dim=goal_dim, **options))  # fmt: skip
+    if scaling is not None:
+        for key in OBSERVATION_KEYS:
+            rows[key] = normalized(rows[key], *scaling)
+    return rows
+
+
+def relabelled_entries(
+    rows: dict[NestedKey, Tensor],
+    step_count: Tensor,
+    stored_goals: Tensor,
+    index: Tensor,
+    writes: Tensor,
+    draws: Tensor,
+    *,
+    goal_dim: int,
+    **options: Any,
+) -> dict[NestedKey, Tensor]:
+    """What relabelling replaces in a batch ``[B]`` whose entries are ``rows`` (both
+    observations, ``("next", "achieved_goal")``, the reward and, with
+    ``options["terminated_fn"]``, ``terminated`` and ``truncated``): both observations with
+    their goal (last ``goal_dim`` entries) relabelled, the reward and, with
+    ``terminated_fn``, ``terminated`` and ``done``. The rest as in :func:`relabelled`."""
     observations = [rows[key] for key in OBSERVATION_KEYS]
     terminated = rows[TERMINATED_KEY] if options["terminated_fn"] is not None else None
     goals, next_goals, reward, terminated = relabelled(
-        stored["step_count"].reshape(capacity), stored[GOAL_KEY], index, writes, draws,
+        step_count, stored_goals, index, writes, draws,
         *(observation[..., -goal_dim:] for observation in observations), rows[GOAL_KEY],
-        rows[REWARD_KEY], terminated, capacity=capacity, **options,
+        rows[REWARD_KEY], terminated, **options,
     )  # fmt: skip
-    for key, observation, goal in zip(OBSERVATION_KEYS, observations, (goals, next_goals)):
-        observation = torch.cat([observation[..., :-goal_dim], goal], dim=-1)
-        rows[key] = observation if scaling is None else normalized(observation, *scaling)
-    rows[REWARD_KEY] = reward
+    new = {
+        key: torch.cat([observation[..., :-goal_dim], goal], dim=-1)
+        for key, observation, goal in zip(OBSERVATION_KEYS, observations, (goals, next_goals))
+    }
+    new[REWARD_KEY] = reward
     if terminated is not None:
-        rows[TERMINATED_KEY] = terminated
-        rows[DONE_KEY] = terminated | rows[TRUNCATED_KEY]
-    return rows
+        new[TERMINATED_KEY] = terminated
+        new[DONE_KEY] = terminated | rows[TRUNCATED_KEY]
+    return new
 
 
 def relabelled(
@@ -350,7 +374,7 @@ def goal_sources(
     return _wrap(index + offset * stride, capacity)
 
 
-_compiled_relabelled = torch.compile(relabelled, dynamic=False)
+_compiled_relabelled_entries = torch.compile(relabelled_entries, dynamic=False)
 _compiled_sampled_entries = torch.compile(sampled_entries, dynamic=False)
 
 
