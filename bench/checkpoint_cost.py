@@ -35,12 +35,12 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
 
+from tqc_rl.envs import TRANSITION_KEYS, make_env
+from tqc_rl.replay import UniformReplayBuffer
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import load_checkpoint, rng_state, save_checkpoint
 from tqc_rl.train.config import apply_overrides
-from tqc_rl.train.env import TRANSITION_KEYS, make_env
 from tqc_rl.train.recipes import get_recipe
 from tqc_rl.train.replay_store import ReplayShards
 from tqc_rl.train.rundir import transition_bytes
@@ -49,29 +49,23 @@ WAYS = ("inline", "shards")
 CHUNK = 10_000  # transitions generated at a time
 
 
-def inline_replay_state(buffer: ReplayBuffer) -> dict[str, Any]:
-    """``buffer.state_dict()`` with the storage cut to its filled part, inline.
+def inline_replay_state(buffer: UniformReplayBuffer) -> dict[str, Any]:
+    """``buffer.state_dict()`` with its filled slots, copied, inline.
 
     The filled part is copied: ``torch.save`` of a slice (a view) would write the whole
     underlying storage, capacity included.
     """
-    state = buffer.state_dict()
-    storage = state["_storage"]
-    if storage["initialized"]:
-        storage["_storage"] = buffer.storage[: storage["_len"]].clone().to_dict()
-    return state
+    filled = None if buffer.data is None else buffer.data[: len(buffer)].clone().to_dict()
+    return {"buffer": buffer.state_dict(), "filled": filled}
 
 
-def load_inline_replay_state(buffer: ReplayBuffer, state: dict[str, Any]) -> None:
-    """Inverse of :func:`inline_replay_state`: pad the storage back to capacity and load."""
-    storage = dict(state["_storage"])
-    if storage["initialized"]:
-        data = TensorDict(storage["_storage"], batch_size=[storage["_len"]])
-        missing = buffer.storage.max_size - data.shape[0]
-        if missing:
-            data = torch.cat([data, data[:1].expand(missing).clone().zero_()])
-        storage["_storage"] = data.to(buffer.storage.device).state_dict()
-    buffer.load_state_dict({**state, "_storage": storage})
+def load_inline_replay_state(buffer: UniformReplayBuffer, state: dict[str, Any]) -> None:
+    """Inverse of :func:`inline_replay_state`."""
+    if state["filled"] is not None:
+        data = TensorDict(state["filled"], batch_size=[min(state["buffer"]["write_count"],
+                                                           buffer.capacity)])  # fmt: skip
+        buffer.put(torch.arange(data.shape[0]), data)
+    buffer.load_state_dict(state["buffer"])
 
 
 def _status(field: str) -> int:
@@ -99,7 +93,7 @@ def _drop_page_cache(root: Path) -> None:
                 os.close(descriptor)
 
 
-def _fill(buffer: TensorDictReplayBuffer, fake: TensorDict, count: int, seed: int) -> None:
+def _fill(buffer: UniformReplayBuffer, fake: TensorDict, count: int, seed: int) -> None:
     """``buffer.extend`` ``count`` random transitions shaped like ``fake``'s keys."""
     generator = torch.Generator().manual_seed(seed)
     for done in range(0, count, CHUNK):
@@ -114,13 +108,13 @@ def _fill(buffer: TensorDictReplayBuffer, fake: TensorDict, count: int, seed: in
         buffer.extend(chunk)
 
 
-def _fingerprint(buffer: TensorDictReplayBuffer) -> list[float]:
+def _fingerprint(buffer: UniformReplayBuffer) -> list[float]:
     """Sums of every stored leaf, in slot order, and the cursor: what a resume must match."""
-    filled = buffer.storage[: len(buffer)]
+    filled = buffer.data[: len(buffer)]
     sums = [filled.get(key).sum(dtype=torch.float64).item() for key in TRANSITION_KEYS]
     weights = torch.arange(len(buffer), dtype=torch.float64)
     order = (filled.get("observation")[:, 0].double() * weights).sum().item()
-    return [*sums, order, float(buffer.state_dict()["_writer"]["_cursor"])]
+    return [*sums, order, float(buffer.write_count % buffer.capacity)]
 
 
 def measure(way: str, env_id: str, transitions: int, new: int, root: Path) -> dict[str, Any]:
@@ -131,7 +125,7 @@ def measure(way: str, env_id: str, transitions: int, new: int, root: Path) -> di
     specs = EnvSpecs(env.observation_spec["observation"].shape[-1], env.action_spec)
     env.close()
     networks = build_algorithm(config, specs).updater.state_dict()
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(transitions), batch_size=256)
+    buffer = UniformReplayBuffer(transitions, batch_size=256)
     shards = ReplayShards(root / "replay", new)
     checkpoint = root / "checkpoints" / "checkpoint.pt"
     _fill(buffer, fake, transitions, seed=0)
@@ -159,7 +153,7 @@ def measure(way: str, env_id: str, transitions: int, new: int, root: Path) -> di
     _drop_page_cache(root)
     start = time.perf_counter()
     state = load_checkpoint(checkpoint)
-    resumed = TensorDictReplayBuffer(storage=LazyTensorStorage(transitions), batch_size=256)
+    resumed = UniformReplayBuffer(transitions, batch_size=256)
     if way == "inline":
         load_inline_replay_state(resumed, state["replay"])
     else:

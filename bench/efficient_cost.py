@@ -42,15 +42,10 @@ import numpy as np
 import torch
 from torchrl.data import Bounded
 
-from bench.learning import (
-    SB3_CROSSQ,
-    Settings,
-    _choices,
-    _Parser,
-    _positive,
-    make_sb3_crossq,
-    tqc_rl_config,
-)
+from bench.learning import _choices, _Parser, _positive
+from bench.learning_runs import SB3_CROSSQ, Settings
+from bench.learning_sb3 import make_sb3_crossq
+from bench.learning_tqc_rl import tqc_rl_config
 from bench.update_speed import (
     ACT_DIM,
     BUFFER,

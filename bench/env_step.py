@@ -8,13 +8,11 @@ For each task, interleaved round by round (medians over rounds), one torch threa
 * ``torchrl``: ``env.step_and_maybe_reset(tensordict)`` of the env the loop builds
   (:func:`~tqc_rl.goals.env.make_any_env`: the observation transforms, step counter,
   episode return and, for a goal task, the goal entries and success flag, with the
-  loop's :class:`~tqc_rl.train.env.EpisodeReplay`);
-* ``stepper``: the loop's path, the same env's
-  :class:`~tqc_rl.train.gym_step.GymStepper` (the same transitions).
+  loop's :class:`~tqc_rl.envs.EpisodeReplay`): the loop's path.
 
 All take the same uniform random actions in ``[-1, 1]``, drawn beforehand; the Gymnasium
 path gets them scaled to the env's bounds as the TorchRL env scales them
-(:func:`~tqc_rl.train.env.scale_unit_action`).
+(:func:`~tqc_rl.envs.scale_unit_action`).
 
     python -m bench.env_step [--tasks Hopper-v5,FetchReach-v4] [--rounds 5] [--steps 500]
         [--json]
@@ -31,12 +29,11 @@ from collections.abc import Callable, Sequence
 import torch
 
 from bench.learning import _choices, _Parser, _positive
+from tqc_rl.envs import EpisodeReplay, scale_unit_action
 from tqc_rl.goals import register_goal_envs
 from tqc_rl.goals.env import make_any_env
-from tqc_rl.train.env import EpisodeReplay, scale_unit_action
-from tqc_rl.train.gym_step import gym_stepper
 
-TRAINING_PATHS = ("torchrl", "stepper")
+TRAINING_PATHS = ("torchrl",)
 TASKS = ("Hopper-v5", "HalfCheetah-v5", "FetchReach-v4", "PandaReach-v3", "FetchPush-v4")
 
 
@@ -59,14 +56,13 @@ def gymnasium_steps(task: str, actions: torch.Tensor) -> Callable[[], None]:
     return run
 
 
-def training_steps(task: str, actions: torch.Tensor, stepper: bool) -> Callable[[], None]:
+def training_steps(task: str, actions: torch.Tensor) -> Callable[[], None]:
     """``len(actions)`` steps of the project's training env (``actions`` ``[T, A]`` in
-    ``[-1, 1]``, which the env scales to its bounds): through TorchRL's
-    ``step_and_maybe_reset``, or with ``stepper`` through its
-    :class:`~tqc_rl.train.gym_step.GymStepper`."""
+    ``[-1, 1]``, which the env scales to its bounds) through TorchRL's
+    ``step_and_maybe_reset``."""
     env = make_any_env(task, seed=0)
     env.append_transform(EpisodeReplay())
-    step = gym_stepper(env) if stepper else env
+    step = env
     state = [env.reset()]
 
     def run() -> None:
@@ -89,8 +85,7 @@ def measure(tasks: Sequence[str], rounds: int, steps: int) -> dict[str, dict[str
         actions = torch.rand(steps, dim, generator=generator) * 2 - 1
         contenders[task] = {
             "gymnasium": gymnasium_steps(task, actions),
-            "torchrl": training_steps(task, actions, stepper=False),
-            "stepper": training_steps(task, actions, stepper=True),
+            "torchrl": training_steps(task, actions),
         }
     times: dict[str, dict[str, list[float]]] = {
         task: {path: [] for path in paths} for task, paths in contenders.items()

@@ -2,13 +2,12 @@
 
 Both evaluate whole deterministic episodes of a freshly initialised actor of the same
 size (2x256, ReLU) on the same task, one torch thread: tqc_rl's TanhNormal actor
-(:func:`tqc_rl.modules.make_actor`) with :func:`tqc_rl.train.evaluate.evaluate` on
-:func:`tqc_rl.train.env.make_env`'s env, and an sb3-contrib TQC policy with
+(:func:`tqc_rl.modules.make_actor`) with :func:`tqc_rl.evaluation.evaluate` on
+:func:`tqc_rl.envs.make_env`'s env, and an sb3-contrib TQC policy with
 ``stable_baselines3.common.evaluation.evaluate_policy`` on ``gymnasium.make(task)``.
-``torchrl loop`` is tqc_rl's ``evaluate`` through TorchRL's ``env.reset``/``env.step``
-(the path of an env whose transforms it does not recognise; the only path before the
-Gymnasium one). Each round times one episode of each, interleaved, and the figures are
-medians over rounds of the wall time per env step. Not a test.
+tqc_rl's ``evaluate`` steps TorchRL's ``env.reset``/``env.step``. Each round times one
+episode of each, interleaved, and the figures are medians over rounds of the wall time
+per env step. Not a test.
 
     python -m bench.eval_speed [--task HalfCheetah-v5] [--rounds 7] [--json]
 """
@@ -26,9 +25,9 @@ import torch
 from sb3_contrib import TQC
 from stable_baselines3.common.evaluation import evaluate_policy as sb3_evaluate_policy
 
+from tqc_rl.envs import make_env
+from tqc_rl.evaluation import evaluate
 from tqc_rl.modules import ACTOR_CELLS, make_actor
-from tqc_rl.train import evaluate as tqc_evaluate
-from tqc_rl.train.env import make_env
 
 CPU = torch.device("cpu")
 SEED = 0
@@ -36,32 +35,26 @@ SEED = 0
 Episode = Callable[[], int]  # runs one episode, returns its number of env steps
 
 
-def make_ours(task: str, torchrl_loop: bool = False) -> Episode:
-    """One deterministic episode of tqc_rl's ``evaluate`` (``torchrl_loop``: through
-    TorchRL's env steps); the episode's length is the Gymnasium time limit's count."""
+def make_ours(task: str) -> Episode:
+    """One deterministic episode of tqc_rl's ``evaluate``; its length (the env's last
+    ``step_count``)."""
     env = make_env(task, seed=SEED)
     actor = make_actor(env.observation_spec["observation"].shape[-1], env.action_spec)
-    gym_env = env.base_env._env
+    last = []
+    step = env.step
+
+    def counted_step(tensordict):
+        out = step(tensordict)
+        last[:] = [int(out["next", "step_count"].item())]
+        return out
+
+    env.step = counted_step
 
     def episode() -> int:
-        if torchrl_loop:
-            with _without_gym_loop():
-                tqc_evaluate.evaluate(env, actor, 1, CPU)
-        else:
-            tqc_evaluate.evaluate(env, actor, 1, CPU)
-        return gym_env._elapsed_steps
+        evaluate(env, actor, 1, CPU)
+        return last[0]
 
     return episode
-
-
-class _without_gym_loop:
-    """Within it, ``evaluate`` takes TorchRL's loop for every env."""
-
-    def __enter__(self) -> None:
-        self._saved, tqc_evaluate.gym_loop = tqc_evaluate.gym_loop, lambda env: None
-
-    def __exit__(self, *exc: object) -> None:
-        tqc_evaluate.gym_loop = self._saved
 
 
 def make_sb3(task: str) -> Episode:
@@ -88,7 +81,6 @@ def make_sb3(task: str) -> Episode:
 def measure(task: str, rounds: int) -> dict[str, list[float]]:
     """Microseconds per env step of each contender, one value per round."""
     episodes = {"tqc_rl": make_ours(task), "sb3": make_sb3(task)}
-    episodes["torchrl loop"] = make_ours(task, torchrl_loop=True)
     for episode in episodes.values():
         episode()  # lazy initialisation, caches
     costs: dict[str, list[float]] = {name: [] for name in episodes}

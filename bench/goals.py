@@ -67,26 +67,18 @@ from typing import Any
 
 import numpy as np
 
-from bench.learning import (
+from bench.learning import _cells, _Parser, _positive, add_plan_arguments, run_command
+from bench.learning_report import _mean_std, draw_mean_std, found_runs, write_merged
+from bench.learning_runs import (
     SETTINGS_FILE,
-    _cells,
     _fresh_start,
-    _mean_std,
-    _next_multiple,
-    _Parser,
-    _positive,
     _read_json,
     _write_atomic,
-    add_plan_arguments,
-    draw_mean_std,
-    found_runs,
     prepare_run,
-    run_command,
-    sb3_episodes,
-    write_merged,
 )
+from bench.learning_sb3 import _next_multiple, sb3_episodes
+from tqc_rl.evaluation import EVAL_SEED_OFFSET, SUCCESS_KEY
 from tqc_rl.goals import register_goal_envs
-from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, SUCCESS_KEY
 from tqc_rl.train.plotting import read_evaluations
 from tqc_rl.train.rundir import CHECKPOINT_FILE, CONFIG_FILE, EVALUATIONS_FILE, SUMMARY_FILE
 

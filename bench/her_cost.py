@@ -40,9 +40,9 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 
 from tqc_rl.goals import HindsightRelabeller, RunningNormalizer, distance_threshold_reward
+from tqc_rl.replay import UniformReplayBuffer
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.config import TrainConfig, apply_overrides
-from tqc_rl.train.replay_buffer import UniformReplayBuffer
 
 OBS, GOAL, ACT, EPISODE, STORED, BATCH = 6, 3, 3, 50, 20_000, 256
 ZOO_REACH = [
@@ -97,7 +97,7 @@ def contenders(device: str, compile: bool = False) -> dict[str, Callable[[], obj
     reward = distance_threshold_reward(0.05)
     relabeller = HindsightRelabeller(reward, GOAL, EPISODE, compile=compile)
     normalizer = RunningNormalizer(OBS + GOAL).to(device)
-    normalizer.update(buffer.storage[:STORED]["observation"])
+    normalizer.update(buffer.data[:STORED]["observation"])
     batch = buffer.sample()
     noise_key = updater.loss.tensor_keys.action_noise
 

@@ -9,8 +9,9 @@ calls, interleaved round by round, medians over rounds, one torch thread, per ca
 * ``extend4``: four transitions ``[4]`` (``env.num_envs=4``);
 * ``sample``: a uniform batch of 256.
 
-:class:`~tqc_rl.train.replay_buffer.UniformReplayBuffer` writes the same slots and draws
-the same batches (``tests/test_replay_buffer.py``); this measures what its direct paths save.
+:class:`~tqc_rl.replay.UniformReplayBuffer` (the loop's, a plain ring buffer) writes the
+same slots and draws the same batches (``tests/test_replay_speed_bench.py``); this measures
+what owning the buffer saves against TorchRL's public API.
 
     python -m bench.replay_speed [--rounds 7] [--calls 500] [--json]
 """
@@ -27,7 +28,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from bench.learning import _Parser, _positive
-from tqc_rl.train.replay_buffer import UniformReplayBuffer
+from tqc_rl.replay import UniformReplayBuffer
 
 OBS, GOAL, ACT, CAPACITY, STORED, BATCH = 13, 3, 4, 1_000_000, 20_000, 256
 

@@ -41,10 +41,10 @@ import torch
 from sb3_contrib import TQC
 
 import tqc_rl.train.loop as loop
-from bench.learning import evaluate_sb3
+from bench.learning_sb3 import evaluate_sb3
 from bench.update_speed import PAPER, SMOKE, Sizes, sb3_policy_kwargs
+from tqc_rl.evaluation import EVAL_SEED_OFFSET
 from tqc_rl.train.config import apply_overrides
-from tqc_rl.train.evaluate import EVAL_SEED_OFFSET
 from tqc_rl.train.loop import Trainer
 from tqc_rl.train.recipes import get_recipe
 from tqc_rl.train.vectorized import VectorizedTrainer

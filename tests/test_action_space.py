@@ -12,6 +12,7 @@ from torchrl.data import Bounded
 
 from tqc_rl import TQCLoss, make_actor, make_critic
 from tqc_rl.cli import main
+from tqc_rl.envs import UnitActionWrapper, make_env, make_gym_env, scale_unit_action
 from tqc_rl.objectives import EnsembleSACLoss, auto_target_entropy
 from tqc_rl.train.checkpoint import (
     CheckpointError,
@@ -20,7 +21,6 @@ from tqc_rl.train.checkpoint import (
     write_checksums,
 )
 from tqc_rl.train.config import apply_overrides
-from tqc_rl.train.env import UnitActionWrapper, make_env, make_gym_env, scale_unit_action
 from tqc_rl.train.loop import Trainer
 from tqc_rl.train.recipes import get_recipe
 from tqc_rl.train.rundir import CHECKPOINT_FILE
@@ -127,7 +127,7 @@ def test_training_loop_stores_and_acts_with_unit_actions(tmp_path: Path) -> None
     )  # fmt: skip
     trainer = Trainer(config, tmp_path / "run")
     trainer.run(until=80)  # 40 random actions, then 40 from the policy
-    actions = trainer.buffer.storage[:80]["action"]
+    actions = trainer.buffer.data[:80]["action"]
     assert actions.abs().max() <= 1
     assert actions[:40].abs().max() > 0.5  # uniform in [-1, 1], not squeezed into +-1/3
     trainer.close()
@@ -145,5 +145,5 @@ def test_checkpoint_of_another_format_is_one_line_exit_2(saved, tmp_path: Path, 
     assert main(["train", "--resume", str(tmp_path / "run")]) == 2
     assert main(["eval", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all(f"{checkpoint} is not a tqc_rl.checkpoint/3" in e for e in err)
+    assert len(err) == 2 and all(f"{checkpoint} is not a tqc_rl.checkpoint/4" in e for e in err)
     assert checkpoint.read_bytes() == content

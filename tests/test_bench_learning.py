@@ -11,7 +11,10 @@ import json
 import pytest
 from helpers import assert_refused
 
-from bench.learning import Settings, main, make_sb3, make_sb3_crossq, tqc_rl_config
+from bench.learning import main
+from bench.learning_runs import Settings
+from bench.learning_sb3 import make_sb3, make_sb3_crossq
+from bench.learning_tqc_rl import tqc_rl_config
 
 ARGS = [
     "--tasks=Hopper-v5",

@@ -34,10 +34,10 @@ from tqc_rl.diagnostics.montecarlo import (
 )
 from tqc_rl.diagnostics.overestimation import measure_overestimation, plot_overestimation
 from tqc_rl.diagnostics.simulator import capture_state, restore_state
+from tqc_rl.envs import make_env, make_gym_env
 from tqc_rl.train import apply_overrides, get_recipe, train
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.config import TrainConfig
-from tqc_rl.train.env import make_env, make_gym_env
 from tqc_rl.train.rundir import CONFIG_FILE, load_agent
 
 

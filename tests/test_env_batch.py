@@ -9,8 +9,8 @@ import torch
 from test_train_resume import compare_with_straight, tiny_config
 
 from tqc_rl.cli import main
+from tqc_rl.envs import env_seed, make_env
 from tqc_rl.train import resume, train
-from tqc_rl.train.env import env_seed, make_env
 from tqc_rl.train.loop import Trainer
 
 ENVS = 2
@@ -29,7 +29,7 @@ def test_each_env_fills_its_own_slots_and_updates_follow_env_steps(tmp_path: Pat
     trainer = Trainer(config, run_dir=tmp_path / "run")
     try:
         trainer.run()
-        stored = trainer.buffer.storage._storage[: len(trainer.buffer)]
+        stored = trainer.buffer.data[: len(trainer.buffer)]
         assert trainer.step == len(trainer.buffer) == 120
         learning_starts = config.learning_starts  # 32: the first update at step 32
         assert trainer.updates == (120 - learning_starts) * 2

@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import TransformedEnv
 
-from tqc_rl.train.env import EpisodeReplay, make_env
+from tqc_rl.envs import EpisodeReplay, make_env
 
 
 def training_env(seed: int = 5) -> TransformedEnv:

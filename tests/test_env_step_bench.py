@@ -14,7 +14,7 @@ def test_every_path_steps_and_the_overhead_is_the_difference(capsys):
     assert list(results) == ["Hopper-v5", "FetchReach-v4"]
     for row in results.values():
         assert row["gymnasium_us"] > 0
-        for path in ("torchrl", "stepper"):
+        for path in ("torchrl",):
             assert row[f"{path}_us"] > 0
             overhead = row[f"{path}_us"] - row["gymnasium_us"]
             assert row[f"{path}_overhead_us"] == pytest.approx(overhead)

@@ -37,7 +37,8 @@ from test_train_resume import TINY, TOTAL, compare_with_straight, stored_replay,
 from torchrl.envs import Transform, TransformedEnv
 
 from tqc_rl.cli import EXIT_RUN_IN_USE, EXIT_WRITE_FAILED, main
-from tqc_rl.sweep.runner import run_trial
+from tqc_rl.envs import gymnasium_env, make_env
+from tqc_rl.sweep.trial import run_trial
 from tqc_rl.train import checkpoint, loop, rundir
 from tqc_rl.train.checkpoint import (
     CheckpointError,
@@ -47,8 +48,6 @@ from tqc_rl.train.checkpoint import (
     save_checkpoint,
 )
 from tqc_rl.train.config import config_to_dict
-from tqc_rl.train.env import make_env
-from tqc_rl.train.gym_step import GymStepper
 from tqc_rl.train.loop import NonFiniteTransitionError, Trainer, resume, train
 from tqc_rl.train.rundir import (
     CHECKPOINT_FILE,
@@ -328,7 +327,7 @@ def test_non_finite_env_output_can_reset_the_episode(
     assert json.loads((tmp_path / "run" / SUMMARY_FILE).read_text())["non_finite_resets"] == 1
     state = load_checkpoint(tmp_path / "run" / CHECKPOINT_FILE)
     buffer = stored_replay(tmp_path / "run")
-    stored = buffer.storage[: len(buffer)].to_dict()
+    stored = buffer.data[: len(buffer)].to_dict()
     assert state["non_finite_resets"] == 1
     assert all(torch.isfinite(value).all() for value in _leaves(stored))
     counted = tmp_path / "run" / "metrics" / "scalars" / "train" / "non_finite_resets.csv"
@@ -344,7 +343,7 @@ def test_a_non_finite_step_resets_only_its_env(tmp_path: Path, monkeypatch) -> N
     assert train(config, run_dir=tmp_path / "run").step == 300
     assert poisoned.poison.calls == 151  # 150 stored steps of the first env, one dropped
     buffer = stored_replay(tmp_path / "run")
-    stored = buffer.storage[: len(buffer)]
+    stored = buffer.data[: len(buffer)]
     assert len(buffer) == 300 and all(torch.isfinite(v).all() for v in _leaves(stored.to_dict()))
     first_env = stored[0::2]
     # the step after the dropped one is the first of a fresh episode: it does not continue
@@ -359,13 +358,12 @@ def test_a_non_finite_step_resets_only_its_env(tmp_path: Path, monkeypatch) -> N
     assert counted.read_text().splitlines() == ["298,1.0"]
 
 
-def test_a_non_finite_gymnasium_step_resets_through_the_loops_stepper(tmp_path: Path) -> None:
-    """The loop's GymStepper path (no TorchRL transform poisoned): a NaN observation from
-    the Gymnasium env itself is dropped and its episode restarts."""
+def test_a_non_finite_gymnasium_step_resets_its_episode(tmp_path: Path) -> None:
+    """No TorchRL transform poisoned: a NaN observation from the Gymnasium env itself is
+    dropped and its episode restarts."""
     trainer = Trainer(tiny_config(tmp_path, "env.non_finite=reset"), tmp_path / "run")
     try:
-        assert isinstance(trainer.steppers[0], GymStepper)
-        gym_env = trainer.env.base_env._env
+        gym_env = gymnasium_env(trainer.env)
         step, calls = gym_env.step, []
 
         def poisoned_step(action):
@@ -379,7 +377,7 @@ def test_a_non_finite_gymnasium_step_resets_through_the_loops_stepper(tmp_path: 
         trainer.run()
         assert trainer.step == TOTAL and len(calls) == TOTAL + 1
         assert trainer.record.non_finite_resets == 1
-        stored = trainer.buffer.storage[: len(trainer.buffer)].to_dict()
+        stored = trainer.buffer.data[: len(trainer.buffer)].to_dict()
         assert all(torch.isfinite(value).all() for value in _leaves(stored))
     finally:
         trainer.close()

@@ -97,7 +97,7 @@ def test_the_update_batches_are_relabelled(her: bool, envs: int, tmp_path: Path)
     try:
         trainer.run()
         batch = torch.cat([trainer.sample_update_batch() for _ in range(64)])
-        stored = trainer.buffer.storage._storage
+        stored = trainer.buffer.data
     finally:
         trainer.close()
     index = batch["index"]

@@ -16,7 +16,7 @@ from tqc_rl.goals import (
     success_rate,
 )
 from tqc_rl.goals.her import goal_sources
-from tqc_rl.train.replay_buffer import UniformReplayBuffer
+from tqc_rl.replay import UniformReplayBuffer
 
 GOAL = 2  # goal size of the hand-made episodes
 DESIRED = [50.0, 50.0]  # their desired goal
@@ -282,7 +282,6 @@ def test_sampling_from_the_loops_buffer_in_one_call_is_the_three_steps(
         assert list(batch.keys(True, True)) == list(expected.keys(True, True))
         for key, value in expected.items(True, True):
             assert torch.equal(batch.get(key), value), key
-    assert buffer.stats()["sample_calls"] == 6  # each counted, as TorchRL counts them
 
 
 @pytest.mark.parametrize(

@@ -25,8 +25,8 @@ import yaml
 from test_train_recipes import SMOKE
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from tqc_rl.train.env import make_env
-from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy
+from tqc_rl.envs import make_env
+from tqc_rl.evaluation import EVAL_SEED_OFFSET, cpu_policy
 from tqc_rl.train.rundir import CONFIG_FILE, EVALUATIONS_FILE, load_agent
 
 pytestmark = pytest.mark.xdist_group("logging_video")  # one worker builds the run once

@@ -1,109 +1,81 @@
-"""UniformReplayBuffer's direct writes and samples against TorchRL's TensorDictReplayBuffer:
-the same state after every write, the same batches from the same generator."""
+"""UniformReplayBuffer: round-robin slots, uniform draws from its generator, its state."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 from tensordict import TensorDict
-from test_replay_store import filled_state
-from test_train_resume import assert_same_state
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import RenameTransform
 
-from tqc_rl.train.replay_buffer import UniformReplayBuffer
-
-CAPACITY, BATCH = 7, 5
+from tqc_rl.replay import UniformReplayBuffer
 
 
-def transitions(count: int, start: int) -> TensorDict:
-    """``count`` distinct transitions ``[count]`` (nested keys, several dtypes)."""
-    value = torch.arange(start, start + count)
+def transition(value: float) -> TensorDict:
+    value = float(value)
     return TensorDict(
-        {
-            "observation": value[:, None].float().expand(count, 3).clone(),
-            "action": -value[:, None].float(),
-            "step_count": value[:, None],
-            "next": {"reward": value[:, None] * 0.5, "done": (value % 2 == 0)[:, None]},
-        },
-        batch_size=[count],
-    )
+        {"observation": torch.full((3,), value), "action": torch.full((2,), -value),
+         "next": {"reward": torch.tensor([value]), "done": torch.tensor([value > 5])}},
+        batch_size=[],
+    )  # fmt: skip
 
 
-def pair(seed: int = 0, device: str = "cpu") -> tuple[TensorDictReplayBuffer, UniformReplayBuffer]:
-    """TorchRL's buffer and ours on ``device``, alike, each with its own generator there
-    seeded ``seed``."""
-    torchrl = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(CAPACITY, device=device),
-        batch_size=BATCH,
-        generator=torch.Generator(device).manual_seed(seed),
-    )
-    ours = UniformReplayBuffer(CAPACITY, BATCH, device,
-                               torch.Generator(device).manual_seed(seed))  # fmt: skip
-    return torchrl, ours
-
-
-CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
-
-
-@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda", marks=CUDA)])
-def test_writes_and_samples_equal_torchrls_through_wrapping(device):
-    """CPU transitions into a storage on ``device`` (the loop's case on a GPU)."""
-    torchrl, ours = pair(device=device)
-    written = 0
-    # single adds and extends of 1-3, until the storage has wrapped twice
-    for step, count in enumerate([1, 3, 1, 1, 2, 3, 1, 3, 2, 1, 3, 1]):
-        data = transitions(count, written)
-        if count == 1 and step % 2 == 0:
-            slot = ours.add(data[0].clone())
-            torchrl_slot = torchrl.extend(data.clone())
-            assert slot == int(torchrl_slot[0])
+def test_write_w_lands_in_slot_w_mod_capacity_through_two_wraps() -> None:
+    buffer = UniformReplayBuffer(5, batch_size=4)
+    written = []
+    for w in range(12):
+        if w % 3 == 2:  # an extend of two, then adds
+            slots = buffer.extend(torch.stack([transition(w), transition(w + 0.5)]))
+            written += [w, w + 0.5]
+            assert slots.tolist() == [(len(written) - 2) % 5, (len(written) - 1) % 5]
         else:
-            slots = ours.extend(data.clone())
-            assert torch.equal(slots, torchrl.extend(data.clone()))
-        written += count
-        assert_same_state(filled_state(torchrl), filled_state(ours), f"after {written} writes")
-        for _ in range(2):
-            assert_same_state(torchrl.sample().to_dict(), ours.sample().to_dict(), "sample")
-        assert_same_state(filled_state(torchrl), filled_state(ours), "after sampling")
-        assert len(ours) == min(written, CAPACITY) and ours.write_count == written
-        for name in ("_last_cursor_index", "_mutation_revision"):  # not in the state dict
-            assert getattr(ours.storage, name) == getattr(torchrl.storage, name), name
-    assert written > 2 * CAPACITY
+            assert buffer.add(transition(w)) == len(written) % 5
+            written.append(w)
+    assert buffer.write_count == len(written) and len(buffer) == 5
+    for slot in range(5):
+        last = max(i for i in range(len(written)) if i % 5 == slot)
+        assert buffer.data["observation"][slot].tolist() == [written[last]] * 3
+        assert buffer.data["next", "done"][slot].item() == (written[last] > 5)
 
 
-def test_the_first_write_and_a_transform_go_through_torchrl():
-    torchrl, ours = pair()
-    assert not ours.direct  # no storage before the first write
-    ours.add(transitions(1, 0)[0])
-    torchrl.extend(transitions(1, 0))
-    assert ours.direct
-    for buffer in (torchrl, ours):
-        buffer.append_transform(RenameTransform(["observation"], ["renamed"]))
-    assert not ours.direct
-    assert_same_state(torchrl.sample().to_dict(), ours.sample().to_dict(), "transformed sample")
+def test_a_sample_is_the_slots_drawn_from_the_generator() -> None:
+    generator = torch.Generator().manual_seed(7)
+    buffer = UniformReplayBuffer(100, batch_size=16, generator=generator)
+    for w in range(30):
+        buffer.add(transition(w))
+    expected = torch.randint(0, 30, (16,), generator=torch.Generator().manual_seed(7))
+    batch = buffer.sample()
+    assert batch.batch_size == (16,)
+    assert torch.equal(batch["index"], expected)
+    assert torch.equal(batch["observation"][:, 0], expected.float())
+    assert torch.equal(batch["next", "reward"][:, 0], expected.float())
 
 
-def test_a_loaded_state_is_written_and_sampled_alike():
-    """After ``load_state_dict`` (a new storage tensordict) the direct paths write into it."""
-    torchrl, ours = pair()
-    for buffer in (torchrl, ours):
-        buffer.extend(transitions(4, 0))
-    restored = UniformReplayBuffer(CAPACITY, BATCH, generator=torch.Generator())
-    restored.extend(transitions(1, 100))
-    restored.load_state_dict(ours.state_dict())
-    for buffer in (torchrl, restored):
-        buffer.extend(transitions(5, 4))
-    assert_same_state(filled_state(torchrl), filled_state(restored), "after the load")
-    assert_same_state(torchrl.sample().to_dict(), restored.sample().to_dict(), "sample")
+def test_state_dict_and_put_rebuild_the_buffer() -> None:
+    buffer = UniformReplayBuffer(4, batch_size=2, generator=torch.Generator().manual_seed(0))
+    for w in range(6):
+        buffer.add(transition(w))
+    copy = UniformReplayBuffer(4, batch_size=2, generator=torch.Generator().manual_seed(0))
+    copy.put(torch.arange(4), buffer.data.clone())
+    assert copy.write_count == 0  # put does not count writes
+    copy.load_state_dict(buffer.state_dict())
+    assert copy.write_count == 6 and len(copy) == 4
+    assert (copy.sample() == buffer.sample()).all()
+    with pytest.raises(ValueError, match="capacity"):
+        UniformReplayBuffer(8, batch_size=2).load_state_dict(buffer.state_dict())
 
 
-@pytest.mark.parametrize("call", ["add", "extend"])
-def test_a_missing_key_is_refused_and_nothing_is_written(call):
-    _, ours = pair()
-    ours.extend(transitions(2, 0))
-    before = filled_state(ours)
-    bad = transitions(1, 2).exclude(("next", "reward"))
-    with pytest.raises(KeyError, match="reward"):
-        getattr(ours, call)(bad[0] if call == "add" else bad)
-    assert_same_state(before, filled_state(ours), "after the refused write")
+def test_bad_input_is_one_clear_error() -> None:
+    with pytest.raises(ValueError, match="capacity must be >= 1"):
+        UniformReplayBuffer(0, batch_size=2)
+    with pytest.raises(ValueError, match="batch_size must be >= 1"):
+        UniformReplayBuffer(4, batch_size=0)
+    buffer = UniformReplayBuffer(4, batch_size=2)
+    with pytest.raises(RuntimeError, match="empty"):
+        buffer.sample()
+    buffer.add(transition(1))
+    with pytest.raises(KeyError):
+        buffer.add(transition(2).exclude("action"))
+    assert buffer.write_count == 1  # nothing was written
+    with pytest.raises(ValueError, match="batch of transitions"):
+        buffer.extend(torch.stack([torch.stack([transition(i)]) for i in range(2)]))
+    assert buffer.extend(torch.stack([transition(i) for i in range(6)])).tolist() == [3, 0, 1, 2]
+    assert buffer.data["observation"][:, 0].tolist() == [3, 4, 5, 2]

@@ -3,7 +3,6 @@
 import json
 
 from helpers import assert_refused
-from test_replay_store import filled_state
 from test_train_resume import assert_same_state
 
 from bench.replay_speed import buffers, contenders, main
@@ -15,7 +14,9 @@ def test_the_two_buffers_do_the_same_work():
         for _ in range(13):
             step()
     assert torchrl.write_count == uniform.write_count == 20_000 + 13 * 5
-    assert_same_state(filled_state(torchrl), filled_state(uniform), "after the calls")
+    stored = len(uniform)
+    assert_same_state(torchrl.storage[:stored].exclude("index").to_dict(),
+                      uniform.data[:stored].to_dict(), "after the calls")  # fmt: skip
     assert_same_state(torchrl.sample().to_dict(), uniform.sample().to_dict(), "a sample")
 
 

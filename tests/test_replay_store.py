@@ -21,10 +21,10 @@ from test_train_resume import (
     tiny_config,
 )
 from torch.utils._pytree import tree_leaves
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from bench import checkpoint_cost
 from tqc_rl.cli import main
+from tqc_rl.replay import UniformReplayBuffer
 from tqc_rl.train import checkpoint, rundir
 from tqc_rl.train.checkpoint import (
     CheckpointError,
@@ -44,21 +44,19 @@ from tqc_rl.train.rundir import (
 CAPACITY, BLOCK = 7, 3
 
 
-def _buffer() -> TensorDictReplayBuffer:
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(CAPACITY), batch_size=2)
+def _buffer() -> UniformReplayBuffer:
+    return UniformReplayBuffer(CAPACITY, batch_size=2)
 
 
-def _write(buffer: TensorDictReplayBuffer, start: int, stop: int) -> None:
+def _write(buffer: UniformReplayBuffer, start: int, stop: int) -> None:
     for n in range(start, stop):
         done = torch.tensor([n % 3 == 0])
         buffer.add(TensorDict({"observation": torch.full((2,), float(n)), "next": {"done": done}}))
 
 
-def filled_state(buffer: TensorDictReplayBuffer) -> dict:
+def filled_state(buffer: UniformReplayBuffer) -> dict:
     """What a resume must restore: the filled slots in slot order and the buffer's counters."""
-    state = buffer.state_dict()
-    del state["_storage"]["_storage"]  # its slots past len(buffer) are uninitialised memory
-    return {"slots": buffer.storage[: len(buffer)].to_dict(), "state": state}
+    return {"slots": buffer.data[: len(buffer)].to_dict(), "state": buffer.state_dict()}
 
 
 def _names(directory: Path) -> list[str]:

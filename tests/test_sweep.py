@@ -17,7 +17,8 @@ import pytest
 
 from tqc_rl.cli import main
 from tqc_rl.sweep import cli as sweep_cli
-from tqc_rl.sweep import runner
+from tqc_rl.sweep import driver
+from tqc_rl.sweep.driver import TUNE_DIR, _StopRequest, experiment_name, pack_runs
 from tqc_rl.sweep.plan import expand_sweep, parse_grid, write_manifest
 from tqc_rl.sweep.results import (
     ERROR_FILE,
@@ -27,7 +28,7 @@ from tqc_rl.sweep.results import (
     run_state,
     write_report,
 )
-from tqc_rl.sweep.runner import METRIC, TUNE_DIR, _StopRequest, experiment_name, pack_runs
+from tqc_rl.sweep.trial import METRIC
 from tqc_rl.train.checkpoint import load_checkpoint
 from tqc_rl.train.config import apply_overrides, parse_seeds
 from tqc_rl.train.recipes import RECIPES, Recipe, get_recipe
@@ -274,7 +275,7 @@ def test_a_signal_waits_for_the_runs_training_in_this_launch_to_checkpoint(
 ) -> None:
     """Tune is stopped only once the trial that is training has seen its stop request and
     ended (its running marker removed); a marker an earlier launch left is not waited for."""
-    monkeypatch.setattr(runner, "STOP_CHECKPOINT_WAIT_S", 30.0)
+    monkeypatch.setattr(driver, "STOP_CHECKPOINT_WAIT_S", 30.0)
     training, stale = tmp_path / "training", tmp_path / "stale"
     for run_dir in (training, stale):
         run_dir.mkdir()

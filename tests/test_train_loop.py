@@ -10,12 +10,12 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from tqc_rl.acting import exploratory_action, reparameterized_action
+from tqc_rl.envs import make_env
+from tqc_rl.evaluation import evaluate
 from tqc_rl.modules import make_actor, make_deterministic_actor
-from tqc_rl.objectives.common import tanh_normal_action
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.config import TrainConfig, apply_overrides
-from tqc_rl.train.env import make_env
-from tqc_rl.train.evaluate import evaluate
 from tqc_rl.train.loop import Trainer
 from tqc_rl.train.recipes import get_recipe
 
@@ -104,7 +104,7 @@ def test_a_seeds_draws_do_not_depend_on_the_global_generators(tmp_path: Path) ->
             torch.manual_seed(1000 + step)  # what another seed in the process would do
             first.iterate()
             second.iterate()
-        stored = [t.buffer.storage[: len(t.buffer)] for t in (first, second)]
+        stored = [t.buffer.data[: len(t.buffer)] for t in (first, second)]
         assert (stored[0] == stored[1]).all()
         for a, b in zip(first.algorithm.policy.parameters(), second.algorithm.policy.parameters()):
             assert torch.equal(a, b)
@@ -138,16 +138,16 @@ def test_the_exploratory_action_is_the_policy_with_the_given_noise(algorithm: st
     observation = TensorDict({"observation": torch.randn(4000, 11)}, [4000])
     noise = torch.randn(4000, 3)
     with torch.no_grad():
-        action = built.exploratory_action(observation, noise)
+        action = exploratory_action(built.policy, observation, noise, built.exploration_sigma)
         if algorithm == "tqc":  # tanh(loc + scale * noise), the loss's sample for that noise
             with set_exploration_type(ExplorationType.RANDOM):
                 dist = built.policy.get_dist(observation)
             loc, scale = dist.base_dist.mean, dist.base_dist.stddev
             torch.testing.assert_close(action, torch.tanh(loc + scale * noise))
             # bit for bit the distribution's own sample, saturated actions included
-            assert torch.equal(action, tanh_normal_action(dist, noise)[0])
-            saturated = built.exploratory_action(observation, 50 * noise)
-            assert torch.equal(saturated, tanh_normal_action(dist, 50 * noise)[0])
+            assert torch.equal(action, reparameterized_action(dist, noise)[0])
+            saturated = exploratory_action(built.policy, observation, 50 * noise)
+            assert torch.equal(saturated, reparameterized_action(dist, 50 * noise)[0])
             assert (saturated.abs() > 1 - 1e-5).any() and (saturated.abs() < 1).all()
         else:  # TD3: the actor's action, 0.1 * noise added, clamped to the unit box
             clean = built.policy(observation)["action"]

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from tqc_rl.cli import main
+from tqc_rl.replay import UniformReplayBuffer
 from tqc_rl.train import Algorithm, TrainingDivergedError, resume, train
 from tqc_rl.train import loop as train_loop
 from tqc_rl.train.algorithms import build_algorithm
@@ -89,11 +89,11 @@ def straight_run(tmp_path_factory) -> Path:
     return train(tiny_config(root), run_dir=root / "run").run_dir
 
 
-def stored_replay(run_dir: Path) -> TensorDictReplayBuffer:
+def stored_replay(run_dir: Path) -> UniformReplayBuffer:
     """The replay buffer of ``run_dir``'s checkpoint, rebuilt from its shard files."""
     state = load_checkpoint(run_dir / CHECKPOINT_FILE)
     capacity = state["config"]["replay"]["capacity"]
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(capacity))
+    buffer = UniformReplayBuffer(capacity, batch_size=1)
     ReplayShards(run_dir / REPLAY_DIR, 1).load_state_dict(buffer, state["replay_buffer"])
     return buffer
 
@@ -139,7 +139,7 @@ def test_checkpoint_holds_only_the_filled_part_of_the_replay(tmp_path: Path) -> 
     config = tiny_config(tmp_path, "replay.capacity=100000", "total_steps=100")
     run_dir = train(config, run_dir=tmp_path / "run").run_dir
     buffer = stored_replay(run_dir)
-    assert len(buffer) == 100 and buffer.storage[:100]["observation"].shape == (100, 11)
+    assert len(buffer) == 100 and buffer.data[:100]["observation"].shape == (100, 11)
     capacity_bytes = 100_000 * 11 * 4  # one capacity-sized observation tensor alone
     written = sum(path.stat().st_size for path in run_dir.rglob("*.pt"))  # checkpoint, shards
     assert written < capacity_bytes / 10

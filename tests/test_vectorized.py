@@ -19,8 +19,9 @@ from test_train_resume import (
     tiny_config,
 )
 
+from tqc_rl.acting import exploratory_action
 from tqc_rl.cli import main
-from tqc_rl.sweep.runner import _train_runs
+from tqc_rl.sweep.trial import _train_runs
 from tqc_rl.train import train
 from tqc_rl.train.checkpoint import CheckpointError, load_checkpoint
 from tqc_rl.train.config import config_to_dict
@@ -68,10 +69,10 @@ def test_seed_3_of_four_is_seed_3_alone(four_seeds: list[Path], tmp_path: Path) 
     assert len(ours) == len(theirs) == STEPS
     # the first 32 are collected by the initial actor, before any update: the same draws,
     # through one batched forward instead of the seed's own (floating-point reassociation)
-    for key, value in theirs.storage[:32].items(True, True):
-        torch.testing.assert_close(ours.storage[:32][key], value, atol=1e-6, rtol=1e-6)
-    for key, value in theirs.storage[:STEPS].items(True, True):
-        torch.testing.assert_close(ours.storage[:STEPS][key], value, atol=1e-4, rtol=1e-4)
+    for key, value in theirs.data[:32].items(True, True):
+        torch.testing.assert_close(ours.data[:32][key], value, atol=1e-6, rtol=1e-6)
+    for key, value in theirs.data[:STEPS].items(True, True):
+        torch.testing.assert_close(ours.data[:STEPS][key], value, atol=1e-4, rtol=1e-4)
     a, b = load_checkpoint(vectorized / CHECKPOINT_FILE), load_checkpoint(alone / CHECKPOINT_FILE)
     for key, value in b["algorithm"]["loss"].items():
         torch.testing.assert_close(a["algorithm"]["loss"][key], value, atol=1e-5, rtol=1e-4)
@@ -218,7 +219,7 @@ def test_the_batched_policy_acts_as_each_seeds_own(compile: bool, tmp_path: Path
         actions = policy(observation, noise)
         for index, seed in enumerate(seeds):
             with torch.no_grad():
-                own = seed.algorithm.exploratory_action(observation[index], noise[index])
+                own = exploratory_action(seed.algorithm.policy, observation[index], noise[index])
             torch.testing.assert_close(actions[index], own, atol=1e-6, rtol=1e-6)
         assert not torch.allclose(actions[0], actions[1])  # each seed its own actor
     finally:

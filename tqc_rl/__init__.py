@@ -31,4 +31,4 @@ __all__ = [
     "quantile_huber_loss",
     "truncate_atoms",
 ]
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -8,7 +8,7 @@ the same result either way.
 
 The rollouts step raw Gymnasium environments (the ``gymnasium.make`` wrappers the
 training env also has, including the ``TimeLimit``, acting in ``[-1, 1]`` through
-:func:`~tqc_rl.train.env.make_gym_env` as the training env does) with float32
+:func:`~tqc_rl.envs.make_gym_env` as the training env does) with float32
 observations, as the agent saw them through TorchRL's ``DoubleToFloat``.
 """
 
@@ -31,7 +31,7 @@ from tqc_rl.diagnostics.simulator import (
     restore_state,
     time_limit,
 )
-from tqc_rl.train.env import make_gym_env
+from tqc_rl.envs import make_gym_env
 
 # Environments stepped in lockstep by one task; fixed, so results do not depend on workers.
 ENVS_PER_TASK = 200

@@ -30,9 +30,9 @@ from tqc_rl.diagnostics.montecarlo import (
     sample_state_actions,
 )
 from tqc_rl.diagnostics.simulator import check_mujoco
+from tqc_rl.envs import make_gym_env
 from tqc_rl.overrides import differing_keys, flatten
 from tqc_rl.train.config import TrainConfig
-from tqc_rl.train.env import make_gym_env
 from tqc_rl.train.rundir import load_agent
 
 if TYPE_CHECKING:  # imported where a figure is drawn: the CLI starts without matplotlib

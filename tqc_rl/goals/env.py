@@ -2,7 +2,7 @@
 
 A goal env observes ``{"observation", "achieved_goal", "desired_goal"}`` and rewards
 ``compute_reward(achieved_goal, desired_goal, info)``. :func:`make_goal_env` builds the
-project's env (:func:`tqc_rl.train.env.make_env`: actions in ``[-1, 1]``, float32, step
+project's env (:func:`tqc_rl.envs.make_env`: actions in ``[-1, 1]``, float32, step
 count, episode reward) and appends :func:`goal_observation`, which overwrites
 ``observation`` with ``[observation, desired_goal]``: the actor and critics read
 ``observation`` as for any env, its last ``goal_dim`` entries are the goal that hindsight
@@ -29,9 +29,8 @@ from torchrl.data import Categorical, Composite
 from torchrl.envs import CatTensors, TransformedEnv
 from torchrl.envs.gym_like import BaseInfoDictReader
 
+from tqc_rl.envs import SUCCESS_KEY, gymnasium_env, make_env
 from tqc_rl.goals.fetch_compat import patch_fetch_joint_types
-from tqc_rl.train.env import make_env
-from tqc_rl.train.evaluate import SUCCESS_KEY
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 INFO_SUCCESS_KEYS = ("is_success", "success")  # where goal envs put their success flag
@@ -90,13 +89,9 @@ def goal_observation() -> CatTensors:
     return CatTensors(["observation", "desired_goal"], "observation", del_keys=False, sort=False)
 
 
-def _gym_env(env: TransformedEnv) -> gymnasium.Env:
-    return env.base_env._env
-
-
 def is_goal_env(env: TransformedEnv) -> bool:
     """Whether ``env``'s Gymnasium observation space is a Dict holding :data:`GOAL_KEYS`."""
-    space = _gym_env(env).observation_space
+    space = gymnasium_env(env).observation_space
     return isinstance(space, gymnasium.spaces.Dict) and set(space.spaces).issuperset(GOAL_KEYS)
 
 
@@ -105,7 +100,7 @@ class SeededResets(gymnasium.Wrapper):
 
     panda-gym 3 draws its task's generator anew from OS entropy at every ``reset()``
     without a seed, so only a seeded env's first episode is reproducible, and a checkpointed
-    episode cannot be replayed (:class:`~tqc_rl.train.env.EpisodeReplay`). With this wrapper
+    episode cannot be replayed (:class:`~tqc_rl.envs.EpisodeReplay`). With this wrapper
     an unseeded reset is ``reset(seed=s)`` with ``s`` drawn from ``env.unwrapped.np_random``
     (which that reset then reseeds with ``s``): the episodes follow from the first seed.
     """
@@ -116,23 +111,23 @@ class SeededResets(gymnasium.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
-def _reseeds_every_reset(env: gymnasium.Env) -> bool:
-    """Whether ``env`` is a panda-gym env (see :class:`SeededResets`)."""
-    return type(env.unwrapped).__module__.startswith("panda_gym.")
+def seeded_resets(env: gymnasium.Env) -> gymnasium.Env:
+    """``env`` in :class:`SeededResets` when it is a panda-gym env (which reseeds every
+    reset), else ``env``."""
+    if type(env.unwrapped).__module__.startswith("panda_gym."):
+        return SeededResets(env)
+    return env
 
 
 def _with_goal_entries(env: TransformedEnv) -> TransformedEnv:
-    """``env`` with the ``is_success`` entry and :func:`goal_observation` (and, for
-    panda-gym, :class:`SeededResets`)."""
-    if _reseeds_every_reset(_gym_env(env)):
-        env.base_env._env = SeededResets(_gym_env(env))
+    """``env`` with the ``is_success`` entry and :func:`goal_observation`."""
     env.base_env.set_info_dict_reader(SuccessReader())
     env.append_transform(goal_observation())
     return env
 
 
 def make_goal_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
-    """:func:`~tqc_rl.train.env.make_env` of a goal env, with :func:`goal_observation`
+    """:func:`~tqc_rl.envs.make_env` of a goal env, with :func:`goal_observation`
     and the ``is_success`` entry (:class:`SuccessReader`).
 
     Imports the installed goal-env packages (:func:`register_goal_envs`) when Gymnasium
@@ -152,19 +147,19 @@ def make_goal_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
 
 def make_any_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
     """The env a training run of ``env_id`` uses: :func:`make_goal_env` for a goal env
-    (:func:`is_goal_env`), else :func:`~tqc_rl.train.env.make_env`."""
+    (:func:`is_goal_env`), else :func:`~tqc_rl.envs.make_env`."""
     env = _make_registered_env(env_id, seed, **gym_kwargs)
     return _with_goal_entries(env) if is_goal_env(env) else env
 
 
 def _make_registered_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
-    """:func:`~tqc_rl.train.env.make_env`, after :func:`register_goal_envs` when Gymnasium
+    """:func:`~tqc_rl.envs.make_env`, after :func:`register_goal_envs` when Gymnasium
     does not know ``env_id``."""
     if env_id not in gymnasium.registry:
         register_goal_envs()
     elif "gymnasium_robotics" in sys.modules:  # registered elsewhere, maybe not patched
         patch_fetch_joint_types()
-    return make_env(env_id, seed, **gym_kwargs)
+    return make_env(env_id, seed, seeded_resets, **gym_kwargs)
 
 
 def goal_dim(env: TransformedEnv) -> int:
@@ -174,9 +169,9 @@ def goal_dim(env: TransformedEnv) -> int:
 
 def max_episode_steps(env: TransformedEnv) -> int:
     """The Gymnasium time limit of ``env`` (``ValueError`` when it has none)."""
-    steps = _gym_env(env).spec.max_episode_steps
+    steps = gymnasium.spec(gymnasium_env(env).spec.id).max_episode_steps  # the registry's
     if steps is None:
-        raise ValueError(f"env.id: {_gym_env(env).spec.id!r} has no time limit")
+        raise ValueError(f"env.id: {gymnasium_env(env).spec.id!r} has no time limit")
     return steps
 
 
@@ -187,7 +182,7 @@ def env_reward_fn(env: TransformedEnv) -> RewardFn:
     Exact for any goal env, but a NumPy round trip: on an accelerator it waits for the
     batch (a host sync); prefer :func:`distance_threshold_reward` where it applies.
     """
-    compute_reward = _gym_env(env).unwrapped.compute_reward
+    compute_reward = gymnasium_env(env).compute_reward
 
     def reward(achieved: Tensor, desired: Tensor) -> Tensor:
         values = compute_reward(achieved.cpu().numpy(), desired.cpu().numpy(), {})
@@ -216,7 +211,7 @@ def _sparse_reward_threshold(env: TransformedEnv) -> float | None:
     """The ``distance_threshold`` of an env whose sparse reward is ``-(||achieved -
     desired|| > threshold)``: a panda-gym task's, or a Fetch task's (its ``compute_reward``
     gymnasium-robotics' own); ``None`` for any other env or a dense reward."""
-    unwrapped = _gym_env(env).unwrapped
+    unwrapped = gymnasium_env(env)
     task = getattr(unwrapped, "task", None)
     if getattr(task, "reward_type", None) == "sparse":  # panda-gym
         return float(task.distance_threshold)
@@ -249,7 +244,7 @@ def goal_terminated_fn(env: TransformedEnv) -> TerminatedFn | None:
     """What ends an episode of ``env`` given a goal: panda-gym 3 terminates once the goal
     is reached (:func:`distance_threshold_success`); ``None`` for other envs (the Fetch
     tasks and most goal envs never terminate: their episodes end by the time limit)."""
-    task = getattr(_gym_env(env).unwrapped, "task", None)
+    task = getattr(gymnasium_env(env), "task", None)
     if task is None or not hasattr(task, "distance_threshold"):
         return None
     return distance_threshold_success(float(task.distance_threshold))

@@ -51,14 +51,15 @@ from tqc_rl.goals.env import (
     goal_dim,
     goal_reward_fn,
     goal_terminated_fn,
+    gymnasium_env,
     is_goal_env,
     max_episode_steps,
 )
 from tqc_rl.goals.normalize import RunningNormalizer, normalized
-from tqc_rl.train.config import HER_STRATEGIES as STRATEGIES
-from tqc_rl.train.replay_buffer import UniformReplayBuffer
+from tqc_rl.replay import INDEX_KEY, UniformReplayBuffer
 
-# What a transition needs beyond tqc_rl.train.env.TRANSITION_KEYS to be relabelled.
+STRATEGIES = ("future", "final", "episode")  # where a relabelled transition's goal comes from
+# What a transition needs beyond tqc_rl.envs.TRANSITION_KEYS to be relabelled.
 HER_KEYS = ("step_count", ("next", "achieved_goal"))
 GOAL_KEY, REWARD_KEY = ("next", "achieved_goal"), ("next", "reward")
 OBSERVATION_KEYS = ("observation", ("next", "observation"))  # the goal is their last entries
@@ -126,7 +127,7 @@ class HindsightRelabeller:
         if not is_goal_env(env):
             raise ValueError(
                 f"her.enabled=true needs a goal env (a Dict observation with "
-                f"{', '.join(GOAL_KEYS)}), and {env.base_env._env.spec.id!r} is not one"
+                f"{', '.join(GOAL_KEYS)}), and {gymnasium_env(env).spec.id!r} is not one"
             )
         return cls(
             goal_reward_fn(env),
@@ -146,7 +147,7 @@ class HindsightRelabeller:
 
     def sample(
         self,
-        buffer: TensorDictReplayBuffer,
+        buffer: UniformReplayBuffer | TensorDictReplayBuffer,
         generator: torch.Generator,
         normalizer: RunningNormalizer | None = None,
     ) -> TensorDictBase:
@@ -154,16 +155,15 @@ class HindsightRelabeller:
         with ``normalizer``, its observations normalised
         (:meth:`~tqc_rl.goals.RunningNormalizer.normalize_batch`).
 
-        From a :class:`~tqc_rl.train.replay_buffer.UniformReplayBuffer` on its direct path
-        the gather, the relabelling and the normalisation are one call
-        (:func:`sampled_entries`, compiled with ``compile``): the same batch from the same
-        draws, fewer small operations (docs/performance.md).
+        From a :class:`~tqc_rl.replay.UniformReplayBuffer` the gather, the relabelling and
+        the normalisation are one call (:func:`sampled_entries`, compiled with ``compile``):
+        the same batch from the same draws, fewer small operations (docs/performance.md).
         """
-        if not (isinstance(buffer, UniformReplayBuffer) and buffer.direct):
+        if not isinstance(buffer, UniformReplayBuffer):
             batch = self.relabel(buffer.sample(), buffer, generator)
             return batch if normalizer is None else normalizer.normalize_batch(batch)
         index = buffer.sample_index()
-        data = buffer.storage._storage
+        data = buffer.data
         device = data.device
         draws = self._draws(index.shape[0], generator, device)
         scaling = None
@@ -171,32 +171,46 @@ class HindsightRelabeller:
             scaling = (*normalizer.scaling(data.get("observation").dtype), normalizer.clip)
         stored = dict(data.items(include_nested=True, leaves_only=True))
         entries = _compiled_sampled_entries if self.compile else sampled_entries
-        rows = entries(stored, index, torch.tensor(buffer.write_count, device=device), draws,
-                       scaling, goal_dim=self.goal_dim, **self._options(buffer))  # fmt: skip
+        rows = entries(
+            stored,
+            index,
+            torch.tensor(buffer.write_count, device=device),
+            draws,
+            scaling,
+            goal_dim=self.goal_dim,
+            **self._options(buffer.capacity),
+        )
+        rows[INDEX_KEY] = index  # fmt: skip
         return TensorDict(_nested(rows), batch_size=index.shape, device=device)
 
     def relabel(
-        self, batch: TensorDictBase, buffer: TensorDictReplayBuffer, generator: torch.Generator
+        self,
+        batch: TensorDictBase,
+        buffer: UniformReplayBuffer | TensorDictReplayBuffer,
+        generator: torch.Generator,
     ) -> TensorDictBase:
         """``batch`` ``[B]`` (sampled from ``buffer``, with its ``index``) relabelled in place
         (the goal entries of its observation tensors are overwritten).
 
+        ``buffer`` is a :class:`~tqc_rl.replay.UniformReplayBuffer` or a TorchRL
+        ``TensorDictReplayBuffer`` over a ``LazyTensorStorage`` written round-robin (read
+        through its public ``storage[:]``, ``storage.max_size`` and ``write_count``; until
+        it is full, its step counts and goals are copied to full size at each call).
         Draws ``2 B`` uniform numbers from ``generator`` whatever the batch: which
         transitions to relabel and where their goals come from.
         """
-        data = buffer.storage._storage  # the [capacity] TensorDict (filled once written to)
-        device = data.device
+        step_count, goals, capacity, writes = _episode_columns(buffer)
+        device = goals.device
         index = batch["index"].to(device).long()
-        options = self._options(buffer)
+        options = self._options(capacity)
         draws = self._draws(index.shape[0], generator, device)
         inputs = (*OBSERVATION_KEYS, GOAL_KEY, REWARD_KEY)
         if self.terminated_fn is not None:
             inputs += (TERMINATED_KEY, TRUNCATED_KEY)
         entries = _compiled_relabelled_entries if self.compile else relabelled_entries
-        new = entries({key: batch.get(key) for key in inputs},
-                      data.get("step_count").reshape(options["capacity"]), data.get(GOAL_KEY),
-                      index, torch.tensor(buffer.write_count, device=device), draws,
-                      goal_dim=self.goal_dim, **options)  # fmt: skip
+        new = entries({key: batch.get(key) for key in inputs}, step_count, goals, index,
+                      torch.tensor(writes, device=device), draws, goal_dim=self.goal_dim,
+                      **options)  # fmt: skip
         for key, value in new.items():
             if key in OBSERVATION_KEYS:
                 batch.get(key).copy_(value)  # in place: only the goal entries differ
@@ -210,10 +224,9 @@ class HindsightRelabeller:
         to relabel, and where their goals come from."""
         return torch.rand(2, size, generator=generator, device=generator.device).to(device)
 
-    def _options(self, buffer: TensorDictReplayBuffer) -> dict[str, Any]:
-        """The keyword arguments of :func:`relabelled` for ``buffer`` (its capacity a
+    def _options(self, capacity: int) -> dict[str, Any]:
+        """The keyword arguments of :func:`relabelled` for a buffer of ``capacity`` (a
         multiple of ``num_envs``, else ``ValueError``)."""
-        capacity = buffer.storage.max_size
         if capacity % self.num_envs:
             raise ValueError(
                 f"the buffer's capacity must be a multiple of num_envs ({self.num_envs}), "
@@ -376,6 +389,28 @@ def goal_sources(
 
 _compiled_relabelled_entries = torch.compile(relabelled_entries, dynamic=False)
 _compiled_sampled_entries = torch.compile(sampled_entries, dynamic=False)
+
+
+def _episode_columns(
+    buffer: UniformReplayBuffer | TensorDictReplayBuffer,
+) -> tuple[Tensor, Tensor, int, int]:
+    """The buffer's ``step_count`` ``[capacity]`` and ``("next", "achieved_goal")``
+    ``[capacity, G]`` by slot, its capacity and its write count."""
+    if isinstance(buffer, UniformReplayBuffer):
+        data, capacity = buffer.data, buffer.capacity
+        return (
+            data.get("step_count").reshape(capacity),
+            data.get(GOAL_KEY),
+            capacity,
+            buffer.write_count,
+        )
+    capacity, stored = buffer.storage.max_size, buffer.storage[:]  # the [len] slots written
+    step_count, goals = stored.get("step_count").reshape(-1), stored.get(GOAL_KEY)
+    missing = capacity - step_count.shape[0]
+    if missing:  # not full yet: slots past the written ones are never read
+        step_count = torch.cat([step_count, step_count.new_zeros(missing)])
+        goals = torch.cat([goals, goals.new_zeros(missing, *goals.shape[1:])])
+    return step_count, goals, capacity, buffer.write_count
 
 
 def _nested(entries: dict[NestedKey, Tensor]) -> dict[str, Any]:

@@ -6,10 +6,9 @@ import torch
 from tensordict.nn import TensorDictModuleBase
 from torch import Tensor
 from torchrl.envs import EnvBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from tqc_rl.evaluation import evaluate
 from tqc_rl.goals.env import SUCCESS_KEY
-from tqc_rl.train.evaluate import cpu_policy
 
 
 def episode_success(is_success: Tensor, done: Tensor | None = None) -> Tensor:
@@ -35,17 +34,13 @@ def success_rate(is_success: Tensor, done: Tensor | None = None) -> float:
     return success.float().mean().item() if success.numel() else float("nan")
 
 
-@torch.no_grad()
 def evaluate_success(
     env: EnvBase, policy: TensorDictModuleBase, episodes: int, device: torch.device
 ) -> Tensor:
     """Success flags ``[episodes]`` of ``policy``'s deterministic action on a goal env
-    (:func:`~tqc_rl.goals.env.make_goal_env`), one whole episode after another."""
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    act, flags = cpu_policy(policy, device), []
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(episodes):
-            rollout = env.rollout(1_000_000, act, break_when_any_done=True)
-            flags.append(episode_success(rollout["next", SUCCESS_KEY]))
-    return torch.cat(flags)
+    (:func:`~tqc_rl.goals.env.make_goal_env`): the ``success`` of
+    :func:`~tqc_rl.evaluation.evaluate` (``ValueError`` for an env without ``is_success``)."""
+    success = evaluate(env, policy, episodes, device).success
+    if success is None:
+        raise ValueError(f"env: its steps hold no {SUCCESS_KEY!r} entry (not a goal env)")
+    return success

@@ -21,11 +21,11 @@ from torch import Tensor
 from torch.func import functional_call
 from torchrl.data import Bounded, TensorSpec
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import TanhNormal
 from torchrl.objectives import LossModule
 from torchrl.objectives.sac import compute_rsample_log_prob
 from torchrl.objectives.utils import ValueEstimators, default_value_kwargs
 
+from tqc_rl.acting import reparameterized_action
 from tqc_rl.modules import EnsembleBatchRenorm
 from tqc_rl.objectives.functional import max_td_error
 
@@ -274,20 +274,6 @@ def auto_target_entropy(action_spec: TensorSpec) -> float:
     return -float(dim) + half_range.expand(action_spec.shape).log().sum().item()
 
 
-def tanh_normal_action(dist: TanhNormal, noise: Tensor) -> tuple[Tensor, Tensor]:
-    """``TanhNormal.rsample_and_log_prob`` with the standard-normal draw given.
-
-    ``noise`` ``[*B, A]``: the pre-tanh value is ``loc + scale * noise``; returns the action
-    ``[*B, A]`` and the log-prob ``[*B]`` of that pre-tanh value (exact when tanh saturates).
-    """
-    normal = dist.base_dist  # Independent(Normal(loc, scale), 1)
-    preimage = normal.mean + normal.stddev * noise
-    transform = dist.transforms[0]
-    action = transform(preimage)
-    log_det = transform.log_abs_det_jacobian(preimage, action)
-    return action, normal.log_prob(preimage) - log_det.flatten(-len(dist.event_shape)).sum(-1)
-
-
 class MaxEntropyLoss(EnsembleCriticLoss):
     """SAC-style loss: stochastic actor, learned temperature, shared forward pass.
 
@@ -410,7 +396,7 @@ class MaxEntropyLoss(EnsembleCriticLoss):
             noise = tensordict.get(self.tensor_keys.action_noise, None)
             if noise is None:
                 return compute_rsample_log_prob(dist)
-            return tanh_normal_action(dist, noise)
+            return reparameterized_action(dist, noise)
 
     def _temperature_loss(self, log_prob: Tensor) -> Tensor:
         """Per-sample temperature loss ``-log_alpha (log pi + target_entropy)``, ``[*B]``."""

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from tqc_rl.cli import EXIT_RUN_IN_USE, Command, UsageError
+from tqc_rl.sweep.driver import check_resources, import_ray, init_ray, pack_runs, run_sweep
 from tqc_rl.sweep.plan import (
     check_existing,
     expand_sweep,
@@ -25,7 +26,6 @@ from tqc_rl.sweep.results import (
     score_table,
     write_report,
 )
-from tqc_rl.sweep.runner import check_resources, import_ray, init_ray, pack_runs, run_sweep
 from tqc_rl.train.config import parse_seeds
 
 # A second signal (or one before Tune took over) ends the sweep at once: a run may or may

@@ -1,7 +1,7 @@
 """Training: config, recipes, the loop, the run directory, evaluation, checkpoints, the CLI.
 
 The names below are imported from their modules on first use, so that importing one
-module of this package (``tqc_rl.train.env``, say, which :mod:`tqc_rl.goals` builds on)
+module of this package (``tqc_rl.envs``, say, which :mod:`tqc_rl.goals` builds on)
 does not import the loop, which builds on :mod:`tqc_rl.goals`.
 """
 

@@ -11,9 +11,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
-from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torch import Tensor, nn
 from torchrl.data import TensorSpec
 
 from tqc_rl.goals.normalize import RunningNormalizer, normalized_policy
@@ -45,48 +43,17 @@ class Algorithm(NamedTuple):
     ``policy`` is the actor the loss trains, reading observations through ``normalizer``
     when there is one (:func:`~tqc_rl.goals.normalized_policy`; the loss's actor reads
     batches the loop normalised); evaluation runs it under
-    ``ExplorationType.DETERMINISTIC``, and the loop collects with
-    :meth:`exploratory_action`. ``exploration_sigma`` is the Gaussian exploration noise of
-    a deterministic actor (TD3), ``None`` for a stochastic one. ``updater.step(batch)``
-    applies one gradient update to ``updater.loss`` and returns the loss outputs;
-    ``updater.state_dict()`` holds every parameter and optimizer state.
-    ``policy_params`` is a TanhNormal ``policy``'s parameter network, ``observation``
-    ``[*B, D]`` to ``(loc, scale)`` ``[*B, A]``, normaliser included (the same modules);
-    ``None`` for a deterministic actor.
+    :func:`~tqc_rl.acting.deterministic_action`, and the loop collects with
+    :func:`~tqc_rl.acting.exploratory_action`. ``exploration_sigma`` is the Gaussian
+    exploration noise of a deterministic actor (TD3), ``None`` for a stochastic one.
+    ``updater.step(batch)`` applies one gradient update to ``updater.loss`` and returns
+    the loss outputs; ``updater.state_dict()`` holds every parameter and optimizer state.
     """
 
     policy: TensorDictModuleBase
     updater: Updater
     exploration_sigma: float | None = None
     normalizer: RunningNormalizer | None = None
-    policy_params: nn.Module | None = None
-
-    def exploratory_action(self, observation: TensorDictBase, noise: Tensor) -> Tensor:
-        """The collecting action ``[*B, A]`` at ``observation`` ``[*B]`` for the standard
-        normal draws ``noise`` ``[*B, A]``.
-
-        A TanhNormal actor's reparameterised sample ``tanh(loc + scale * noise)``, with
-        the tanh of its distribution (:func:`safe_tanh`; the sample
-        :func:`~tqc_rl.objectives.common.tanh_normal_action` takes for the same noise, bit
-        for bit), its ``loc`` and ``scale`` from ``policy_params`` (the policy's own
-        modules, without building the TensorDicts and the distribution: a fraction of the
-        cost of a small actor's step); a deterministic actor's action plus
-        ``exploration_sigma * noise``, clamped to ``[-1, 1]`` (Fujimoto et al.'s
-        exploration, in unit actions).
-        """
-        if self.exploration_sigma is None:
-            loc, scale = self.policy_params(observation.get(OBSERVATION_KEY))
-            return safe_tanh(loc + scale * noise)
-        action = self.policy(observation)["action"]
-        return (action + self.exploration_sigma * noise).clamp(-1.0, 1.0)
-
-
-def safe_tanh(x: Tensor) -> Tensor:
-    """``tanh(x)`` kept inside ``(-1, 1)`` by the dtype's resolution: the forward of the
-    ``SafeTanhTransform`` of TorchRL's ``TanhNormal`` (unit bounds), bit for bit, without
-    its autograd function (a tenth of its cost on one action)."""
-    limit = 1.0 - torch.finfo(x.dtype).resolution
-    return x.tanh().clamp(-limit, limit)
 
 
 def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
@@ -171,16 +138,9 @@ def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:
         updater = TD3Updater(loss, policy_delay=TD3_POLICY_DELAY, **rates)
     else:
         updater = Updater(loss, alpha_lr=optim.alpha_lr, actor_delay=optim.actor_delay, **rates)
-    if config.algorithm == "td3":
-        sigma, params = TD3_EXPLORATION_SIGMA, None
-    else:  # the TanhNormal actor's TensorDictModule(network, ["observation"], ["loc", "scale"])
-        sigma, params = None, actor.module[0].module
+    sigma = TD3_EXPLORATION_SIGMA if config.algorithm == "td3" else None
     if not nets.normalize_observations:
-        return Algorithm(policy=actor, updater=updater, exploration_sigma=sigma,
-                         policy_params=params)  # fmt: skip
+        return Algorithm(policy=actor, updater=updater, exploration_sigma=sigma)
     normalizer = RunningNormalizer(specs.observation_dim).to(device)
     policy = normalized_policy(actor, normalizer)
-    if params is not None:
-        params = nn.Sequential(normalizer, params)
-    return Algorithm(policy, updater, exploration_sigma=sigma, normalizer=normalizer,
-                     policy_params=params)  # fmt: skip
+    return Algorithm(policy, updater, exploration_sigma=sigma, normalizer=normalizer)

@@ -32,14 +32,16 @@ from typing import Any, BinaryIO, Protocol
 
 import numpy as np
 import torch
-from torchrl.data import ReplayBuffer
 from torchrl.envs import TransformedEnv
 
+from tqc_rl.envs import gym_rng_state, set_gym_rng_state
+from tqc_rl.replay import UniformReplayBuffer
 from tqc_rl.train.config import config_to_dict
-from tqc_rl.train.env import gym_rng_state, set_gym_rng_state
 from tqc_rl.train.records import RunRecord
 
-CHECKPOINT_FORMAT = "tqc_rl.checkpoint/3"  # the replay storage in shard files beside it
+CHECKPOINT_FORMAT = "tqc_rl.checkpoint/4"  # the replay storage in shard files beside it
+# Older formats this version names in its error (format 3: TorchRL's replay buffer state).
+OLDER_FORMATS = {"tqc_rl.checkpoint/3": "tqc_rl 0.1"}
 
 
 class CheckpointError(ValueError):
@@ -198,6 +200,11 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     except (RuntimeError, EOFError, OSError, ValueError) as error:
         raise CheckpointError(f"corrupt checkpoint {path}: {error}") from None
     found = state.get("format") if isinstance(state, dict) else None
+    if found in OLDER_FORMATS:
+        raise CheckpointError(
+            f"{path} is a {found} checkpoint, written by {OLDER_FORMATS[found]}; this version "
+            f"reads {CHECKPOINT_FORMAT}: resume it with {OLDER_FORMATS[found]}"
+        )
     if found != CHECKPOINT_FORMAT:
         raise CheckpointError(
             f"{path} is not a {CHECKPOINT_FORMAT} checkpoint (its format: {found!r}); this "
@@ -244,9 +251,9 @@ class ReplayCheckpointer(Protocol):
     """What saves a replay buffer into a checkpoint and restores it
     (:class:`~tqc_rl.train.replay_store.ReplayShards`)."""
 
-    def state_dict(self, buffer: ReplayBuffer) -> dict[str, Any]: ...
+    def state_dict(self, buffer: UniformReplayBuffer) -> dict[str, Any]: ...
 
-    def load_state_dict(self, buffer: ReplayBuffer, state: dict[str, Any]) -> None: ...
+    def load_state_dict(self, buffer: UniformReplayBuffer, state: dict[str, Any]) -> None: ...
 
 
 @dataclass
@@ -257,7 +264,7 @@ class RunParts:
     counters); ``generator`` draws the loop's random numbers; ``replay`` saves ``buffer``
     (shard files it writes as a side effect: commit them after the checkpoint is written);
     each of ``envs``' ``state_dict`` carries its episode
-    (:class:`~tqc_rl.train.env.EpisodeReplay`), which its next reset replays;
+    (:class:`~tqc_rl.envs.EpisodeReplay`), which its next reset replays;
     ``normalizer`` holds the observation statistics (``None`` without
     ``networks.normalize_observations``).
     """
@@ -265,7 +272,7 @@ class RunParts:
     updater: Any
     generator: torch.Generator
     replay: ReplayCheckpointer
-    buffer: ReplayBuffer
+    buffer: UniformReplayBuffer
     envs: Sequence[TransformedEnv]
     eval_env: TransformedEnv
     record: RunRecord
@@ -294,7 +301,6 @@ def load_run_state(state: dict[str, Any], parts: RunParts) -> int:
     parts.updater.load_state_dict(state["algorithm"])
     parts.generator.set_state(state["generator"])
     parts.replay.load_state_dict(parts.buffer, state["replay_buffer"])
-    parts.buffer.set_rng(parts.generator)  # the buffer's load installed a copy of it
     for env, env_state in zip(parts.envs, [state["env"], *state.get("other_envs", [])],
                               strict=True):  # fmt: skip
         env.load_state_dict(env_state)

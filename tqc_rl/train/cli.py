@@ -18,10 +18,11 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from tqc_rl.cli import EXIT_RUN_IN_USE, EXIT_WRITE_FAILED, Command, UsageError, add_run_dirs
+from tqc_rl.envs import gymnasium_env
+from tqc_rl.evaluation import EVAL_SEED_OFFSET, cpu_policy, evaluate
 from tqc_rl.goals.env import make_any_env
 from tqc_rl.overrides import split_override, to_yaml
 from tqc_rl.train.config import TrainConfig, apply_overrides, parse_seeds, validate_config
-from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, cpu_policy, evaluate
 from tqc_rl.train.loop import TrainingDivergedError, TrainResult, resume, train
 from tqc_rl.train.plotting import plot_runs, plot_study
 from tqc_rl.train.recipes import RECIPES, get_recipe
@@ -255,7 +256,7 @@ def _write_episode_video(
     writing each frame to the MP4 ``path`` as it comes (memory does not grow with the
     episode). Returns the episode's last ``next`` entry, the frame count, the frame rate
     and the frame shape; removes the file if anything fails after it was opened."""
-    gym_env = env.base_env._env
+    gym_env = gymnasium_env(env)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         tensordict = env.reset()
         frame = gym_env.render()  # the first render creates the GL context

@@ -11,13 +11,13 @@ from typing import Any
 import torch
 
 from tqc_rl import overrides
+from tqc_rl.goals.her import STRATEGIES as HER_STRATEGIES
 from tqc_rl.modules import BIG_CRITIC_CELLS, RESET_LAYERS, check_network_options
 from tqc_rl.variants import parse_variant, td3_variant_name
 
 ALGORITHMS = ("tqc", "sac", "td3")
 LOGGER_BACKENDS = ("csv", "tensorboard", "wandb")
 NON_FINITE_POLICIES = ("stop", "reset")
-HER_STRATEGIES = ("future", "final", "episode")  # tqc_rl.goals.HindsightRelabeller's
 
 
 @dataclass
@@ -31,7 +31,7 @@ class EnvConfig:
     ``num_envs`` envs of the id collect for the one agent (sb3's ``n_envs``): each
     iteration the actor acts for all of them in one forward and each takes a step, so an
     iteration is ``num_envs`` env steps (and ``num_envs * optim.utd`` updates). Env ``i``
-    is seeded :func:`~tqc_rl.train.env.env_seed` ``(seed, i)`` (``seed`` itself for the first).
+    is seeded :func:`~tqc_rl.envs.env_seed` ``(seed, i)`` (``seed`` itself for the first).
     """
 
     id: str = "Hopper-v5"
@@ -256,7 +256,7 @@ def validate_config(config: TrainConfig) -> None:
     """Check value ranges and cross-field constraints; raise ``ValueError`` naming the key.
 
     The environment id and action space are checked when the environment is built
-    (:func:`tqc_rl.train.env.make_env`).
+    (:func:`tqc_rl.envs.make_env`).
     """
     at_least = {
         "seed": (config.seed, 0),  # Gymnasium and NumPy seeds are non-negative

@@ -31,9 +31,13 @@ from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 from tqdm import tqdm
 
+from tqc_rl.acting import exploratory_action, random_action
+from tqc_rl.envs import TRANSITION_KEYS, EpisodeReplay, env_seed
+from tqc_rl.evaluation import EVAL_SEED_OFFSET, evaluate
 from tqc_rl.goals.env import make_any_env
 from tqc_rl.goals.her import HER_KEYS, HindsightRelabeller
 from tqc_rl.objectives.common import MaxEntropyLoss
+from tqc_rl.replay import UniformReplayBuffer
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import (
     RunParts,
@@ -46,11 +50,7 @@ from tqc_rl.train.config import (
     TrainConfig,
     validate_config,
 )
-from tqc_rl.train.env import TRANSITION_KEYS, EpisodeReplay, env_seed
-from tqc_rl.train.evaluate import EVAL_SEED_OFFSET, evaluate
-from tqc_rl.train.gym_step import GymStepper, gym_stepper
 from tqc_rl.train.records import RunRecord
-from tqc_rl.train.replay_buffer import UniformReplayBuffer
 from tqc_rl.train.replay_store import ReplayShards
 from tqc_rl.train.rundir import (
     CHECKPOINT_FILE,
@@ -67,6 +67,10 @@ from tqc_rl.train.rundir import (
 )
 
 OnEvaluation = Callable[[int, float, float], None]  # (env step, mean return, std)
+# How the trainers of one iteration act and update (pluggable: one seed, or S seeds batched):
+Act = Callable[[Sequence["Trainer"]], list[TensorDictBase]]  # -> each one's state with action
+# (trainers, each one's batches) -> each one's loss outputs, one per batch
+Update = Callable[[Sequence["Trainer"], Sequence[list[TensorDictBase]]], list[list[TensorDictBase]]]
 STOP_CHECK_STEPS = 10  # how often the loop looks for a stop request file (one failed open)
 
 
@@ -160,11 +164,11 @@ class Trainer:
     Construction sets torch's CPU thread count when ``config.num_threads`` is not 0,
     seeds the torch, numpy and Python generators with ``config.seed``, builds the
     ``env.num_envs`` training envs ``envs`` (``env`` is the first; each seeded
-    :func:`~tqc_rl.train.env.env_seed`, with :class:`~tqc_rl.train.env.EpisodeReplay`, so
-    its episode is part of the checkpoint; stepped by its
-    :class:`~tqc_rl.train.gym_step.GymStepper` where it has one) and the evaluation env
+    :func:`~tqc_rl.envs.env_seed`, with :class:`~tqc_rl.envs.EpisodeReplay`, so
+    its episode is part of the checkpoint; stepped by TorchRL's ``step_and_maybe_reset``)
+    and the evaluation env
     (seeded with ``seed + EVAL_SEED_OFFSET``), the algorithm from the registry, the replay
-    buffer on ``config.device`` (:class:`~tqc_rl.train.replay_buffer.UniformReplayBuffer`)
+    buffer on ``config.device`` (:class:`~tqc_rl.replay.UniformReplayBuffer`)
     and the run's :class:`RunRecord` (logger; ``on_evaluation(step, mean, std)`` is called
     after each evaluation is recorded). Bad config values raise ``ValueError`` before anything is
     written to ``run_dir``; ``None`` creates a new one (:func:`new_run_dir`) once the
@@ -217,10 +221,6 @@ class Trainer:
         )
         for env in self.envs:
             env.append_transform(EpisodeReplay())
-        # each env's step: through its Gymnasium env where its transforms allow, the same
-        # transitions as TorchRL's step_and_maybe_reset at a fraction of its cost
-        self.steppers: list[EnvBase | GymStepper] = [gym_stepper(env) or env
-                                                     for env in self.envs]  # fmt: skip
         self.state = self.reset_envs()
         self.step = 0
         self.checkpoint_step: int | None = None
@@ -259,21 +259,18 @@ class Trainer:
 
     # ------------------------------------------------------------------ the loop
     def iterate(self) -> None:
-        """One iteration: one step of each of the E envs, ``E * optim.utd`` gradient updates
-        (once ``learning_starts`` transitions are stored), each on its own batch, a reset of
-        the networks every ``optim.reset_interval`` env steps, then the logs, evaluations
-        and checkpoints that are due."""
-        updates = self.config.optim.utd * len(self.envs) if self.updating else 0
-        batches = [self.sample_update_batch() for _ in range(updates)]
-        state = self.act(self.state)
-        # Started before the env step: on CUDA the updates run while the CPU steps the env.
-        outputs = [self.algorithm.updater.step(batch) for batch in batches]
-        transition = self.step_env(state)
-        self.store(transition)
-        for output in outputs:
-            self.record.add_metrics(self.step, output)
-        self.reset_networks_if_due()
-        self.after_step()
+        """One iteration (:func:`iterate` of this trainer alone): one step of each of the E
+        envs, ``E * optim.utd`` gradient updates (once ``learning_starts`` transitions are
+        stored), each on its own batch, a reset of the networks every
+        ``optim.reset_interval`` env steps, then the logs, evaluations and checkpoints
+        that are due."""
+        iterate([self], act_each, update_each)
+
+    def sample_update_batches(self) -> list[TensorDictBase]:
+        """The next iteration's update batches (:meth:`sample_update_batch`):
+        ``E * optim.utd`` of them once it updates, else none."""
+        count = self.config.optim.utd * len(self.envs) if self.updating else 0
+        return [self.sample_update_batch() for _ in range(count)]
 
     def reset_networks_if_due(self) -> None:
         """Every ``optim.reset_interval`` env steps, reinitialise the networks
@@ -358,42 +355,41 @@ class Trainer:
     def act(self, state: TensorDictBase) -> TensorDictBase:
         """``state`` ``[]`` or ``[E]`` (CPU) with its ``action``, drawn from the run's
         generator: uniform in ``[-1, 1]`` for the first ``random_steps`` env steps, then
-        the policy's exploratory action
-        (:meth:`~tqc_rl.train.algorithms.Algorithm.exploratory_action`, one forward)."""
+        the policy's exploratory action (:func:`~tqc_rl.acting.exploratory_action`)."""
         if self.acts_at_random:
             shape = (*state.batch_size, *self.env.action_spec.shape)
-            action = torch.rand(shape, device=self.device, generator=self.generator) * 2 - 1
+            action = random_action(shape, self.generator, self.device)
         else:
             observation = state.select(*self.algorithm.policy.in_keys).to(self.device)
             noise = self.standard_normal(state.batch_size)
             with torch.no_grad():
-                action = self.algorithm.exploratory_action(observation, noise)
+                action = exploratory_action(self.algorithm.policy, observation, noise,
+                                            self.algorithm.exploration_sigma)  # fmt: skip
         return state.set("action", action.cpu())  # the one host sync of an iteration
 
     def step_env(self, state: TensorDictBase) -> TensorDictBase:
-        """Step each env with its row of ``state``'s action; the transitions, ``[]`` or
-        ``[E]`` as ``state`` (CPU), in env order.
+        """Step each env with its row of ``state``'s action (TorchRL's
+        ``step_and_maybe_reset``); the transitions, ``[]`` or ``[E]`` as ``state`` (CPU),
+        in env order.
 
         An env is reset at its episode's end. A non-finite step is not returned
         (:meth:`_is_finite`): with ``env.non_finite="reset"`` that env's episode restarts
         and the policy acts again from its first state.
         """
         if state.batch_dims == 0:
-            transition, self.state = self._step_one(self.env, self.steppers[0], state)
+            transition, self.state = self._step_one(self.env, state)
             return transition
-        rows = zip(self.envs, self.steppers, state.unbind(0))
-        steps = [self._step_one(env, stepper, row) for env, stepper, row in rows]
+        steps = [self._step_one(env, row) for env, row in zip(self.envs, state.unbind(0))]
         self.state = torch.stack([next_state for _, next_state in steps])
         return torch.stack([transition for transition, _ in steps])
 
     def _step_one(
-        self, env: EnvBase, stepper: EnvBase | GymStepper, state: TensorDictBase
+        self, env: EnvBase, state: TensorDictBase
     ) -> tuple[TensorDictBase, TensorDictBase]:
-        """One env's finite transition ``[]`` from ``state`` and its next state (stepped by
-        ``stepper``, ``env`` itself or its :class:`~tqc_rl.train.gym_step.GymStepper`)."""
-        transition, next_state = stepper.step_and_maybe_reset(state)
+        """One env's finite transition ``[]`` from ``state`` and its next state."""
+        transition, next_state = env.step_and_maybe_reset(state)
         while not self._is_finite(transition):
-            transition, next_state = stepper.step_and_maybe_reset(self.act(env.reset()))
+            transition, next_state = env.step_and_maybe_reset(self.act(env.reset()))
         return transition, next_state
 
     def store(self, transition: TensorDictBase) -> None:
@@ -530,6 +526,43 @@ class Trainer:
             env.close()
         self.eval_env.close()
         self._lock.close()
+
+
+def iterate(trainers: Sequence[Trainer], act: Act, update: Update) -> None:
+    """One iteration of every trainer in ``trainers`` (one run, or S seeds of one run
+    configuration in one process), top to bottom: each one's update batches (drawn from
+    its own generator, in its own order), the actions (``act``), the updates (``update``;
+    started before the env steps, so on CUDA they run while the CPU steps the envs), each
+    one's env step and store, its loss outputs logged, its network reset when due, and,
+    when the step is on an interval, every trainer's logs, evaluations and checkpoints
+    (none of them if any trainer's loss became non-finite)."""
+    batches = [trainer.sample_update_batches() for trainer in trainers]
+    states = act(trainers)
+    outputs = update(trainers, batches)
+    for trainer, state in zip(trainers, states, strict=True):
+        trainer.store(trainer.step_env(state))
+    for trainer, trainer_outputs in zip(trainers, outputs, strict=True):
+        for output in trainer_outputs:
+            trainer.record.add_metrics(trainer.step, output)
+        trainer.reset_networks_if_due()
+    if trainers[0].boundary_due():
+        for trainer in trainers:
+            trainer.raise_if_diverged()
+        for trainer in trainers:
+            trainer.after_step()
+
+
+def act_each(trainers: Sequence[Trainer]) -> list[TensorDictBase]:
+    """Each trainer's own :meth:`Trainer.act` at its current state."""
+    return [trainer.act(trainer.state) for trainer in trainers]
+
+
+def update_each(
+    trainers: Sequence[Trainer], batches: Sequence[list[TensorDictBase]]
+) -> list[list[TensorDictBase]]:
+    """Each trainer's updates, one ``updater.step`` per batch, in order."""
+    return [[trainer.algorithm.updater.step(batch) for batch in trainer_batches]
+            for trainer, trainer_batches in zip(trainers, batches, strict=True)]  # fmt: skip
 
 
 def train(

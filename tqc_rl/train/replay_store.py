@@ -1,15 +1,15 @@
 """Incremental replay checkpoints: the storage as append-only shard files of the run.
 
-The writes a round-robin replay buffer receives are numbered ``0, 1, ...`` (its writer's
-``_write_count``); write ``w`` lands in slot ``w % capacity``. :class:`ReplayShards` cuts
+The writes a :class:`~tqc_rl.replay.UniformReplayBuffer` receives are numbered ``0, 1, ...``
+(its ``write_count``); write ``w`` lands in slot ``w % capacity``. :class:`ReplayShards` cuts
 that stream into blocks of ``block`` writes (the checkpoint interval) and writes each block,
 once it is complete, to its own shard file ``shard-<first>-<end>.pt`` (``torch.save`` of
 plain tensors; temporary file, fsync, rename, directory fsync). A checkpoint thus writes
 the blocks completed since the previous one, and keeps the writes of the unfinished block
 (none at the periodic checkpoints) inline. Its state, saved in ``checkpoint.pt``, lists the
 shards it needs in write order (name, SHA-256, first write, count): replaying them, then
-the inline tail, into an empty storage rebuilds every slot, and the writer's cursor and
-count come with the rest of the buffer's state. A shard whose writes have all been
+the inline tail, into an empty buffer rebuilds every slot, and the write count comes with
+the buffer's state. A shard whose writes have all been
 overwritten (``start + count <= writes - capacity``) is no longer listed, and is deleted
 once a checkpoint that does not list it is committed (:meth:`ReplayShards.commit`).
 
@@ -31,8 +31,8 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import ReplayBuffer
 
+from tqc_rl.replay import UniformReplayBuffer
 from tqc_rl.train.checkpoint import (
     CheckpointError,
     _write_atomically,
@@ -51,8 +51,7 @@ class ReplayShards:
     buffer's state with the storage as a list of shards; :meth:`load_state_dict` rebuilds a
     buffer from it;
     :meth:`commit`, called once ``checkpoint.pt`` holds the last :meth:`state_dict`, deletes
-    the shard files it no longer lists. The buffer must be written round-robin only
-    (``add``/``extend``; no ``write_at``).
+    the shard files it no longer lists.
     """
 
     def __init__(self, directory: str | Path, block: int) -> None:
@@ -63,20 +62,15 @@ class ReplayShards:
         self.shards: list[dict[str, Any]] = []  # in write order
         self.written = 0  # writes [0, written) are in self.shards or overwritten
 
-    def state_dict(self, buffer: ReplayBuffer) -> dict[str, Any]:
-        """``buffer``'s state with its storage as shards (plain containers and tensors).
+    def state_dict(self, buffer: UniformReplayBuffer) -> dict[str, Any]:
+        """``buffer``'s state with its contents as shards (plain containers and tensors).
 
         Writes the blocks completed since the last call to new shard files first; raises
         :class:`~tqc_rl.train.checkpoint.CheckpointWriteError` when that fails.
         """
-        state = buffer.state_dict()
-        storage = state["_storage"]
-        writes, capacity = state["_writer"]["_write_count"], buffer.storage.max_size
-        if writes % capacity != state["_writer"]["_cursor"]:
-            raise ValueError("ReplayShards needs a buffer written round-robin only")
+        writes, capacity = buffer.write_count, buffer.capacity
         tail_start, tail = writes, None
-        if storage["initialized"]:
-            state["_storage"] = {key: value for key, value in storage.items() if key != "_storage"}
+        if writes:
             overwritten = max(0, writes - capacity)  # writes [0, overwritten) are gone
             complete = writes // self.block * self.block
             for first in range(self.written, complete, self.block):
@@ -90,7 +84,7 @@ class ReplayShards:
             if tail_start < writes:
                 tail = _slots(buffer, tail_start, writes)
         return {
-            "buffer": state,
+            "buffer": buffer.state_dict(),
             "block": self.block,
             "written": self.written,
             "shards": [dict(shard) for shard in self.shards],
@@ -98,7 +92,9 @@ class ReplayShards:
             "tail": tail,
         }
 
-    def _write(self, buffer: ReplayBuffer, name: str, start: int, end: int) -> dict[str, Any]:
+    def _write(
+        self, buffer: UniformReplayBuffer, name: str, start: int, end: int
+    ) -> dict[str, Any]:
         """Write the slots of writes ``[start, end)`` to shard ``name``; its manifest entry."""
         data = {"format": SHARD_FORMAT, "start": start, "data": _slots(buffer, start, end)}
         path = self.directory / name
@@ -112,8 +108,9 @@ class ReplayShards:
             _write_atomically(path, write, lambda temporary: digests.append(file_digest(temporary)))
         return {"name": name, "digest": digests[0], "start": start, "count": end - start}
 
-    def load_state_dict(self, buffer: ReplayBuffer, state: dict[str, Any]) -> None:
-        """Rebuild ``buffer`` from :meth:`state_dict`'s state; nothing is written.
+    def load_state_dict(self, buffer: UniformReplayBuffer, state: dict[str, Any]) -> None:
+        """Rebuild ``buffer`` (empty, of the checkpoint's capacity) from :meth:`state_dict`'s
+        state; nothing is written.
 
         Raises :class:`~tqc_rl.train.checkpoint.CheckpointError` when a listed shard is
         missing, is not the file that was written (SHA-256) or is not a shard.
@@ -121,14 +118,11 @@ class ReplayShards:
         self.block, self.written = state["block"], state["written"]
         self.shards = [dict(shard) for shard in state["shards"]]
         buffer_state = state["buffer"]
-        if buffer_state["_storage"]["initialized"]:  # rebuild the slots
-            for shard in self.shards:
-                _put(buffer, shard["start"], self._read(shard))
-            if state["tail"] is not None:
-                length = buffer_state["_writer"]["_write_count"] - state["tail_start"]
-                _put(buffer, state["tail_start"], TensorDict(state["tail"], batch_size=[length]))
-            storage = {**buffer.storage.state_dict(), **buffer_state["_storage"]}
-            buffer_state = {**buffer_state, "_storage": storage}
+        for shard in self.shards:
+            _put(buffer, shard["start"], self._read(shard))
+        if state["tail"] is not None:
+            length = buffer_state["write_count"] - state["tail_start"]
+            _put(buffer, state["tail_start"], TensorDict(state["tail"], batch_size=[length]))
         buffer.load_state_dict(buffer_state)
 
     def _read(self, shard: dict[str, Any]) -> TensorDictBase:
@@ -160,14 +154,14 @@ class ReplayShards:
                     path.unlink(missing_ok=True)
 
 
-def _slots(buffer: ReplayBuffer, start: int, end: int) -> dict[str, Any]:
+def _slots(buffer: UniformReplayBuffer, start: int, end: int) -> dict[str, Any]:
     """A CPU copy of the slots of writes ``[start, end)``, in write order (leaves ``[n, ...]``).
 
     Its keys are interned, so that ``torch.save`` (whose pickle memoises strings by
     identity) writes the same bytes for the same slots, however the storage was built.
     """
-    index = torch.arange(start, end) % buffer.storage.max_size
-    return _interned(buffer.storage[index].to("cpu"))
+    index = torch.arange(start, end) % buffer.capacity
+    return _interned(buffer.data[index.to(buffer.device)].to("cpu"))
 
 
 def _interned(data: TensorDictBase) -> dict[str, Any]:
@@ -177,7 +171,6 @@ def _interned(data: TensorDictBase) -> dict[str, Any]:
     }
 
 
-def _put(buffer: ReplayBuffer, start: int, data: TensorDictBase) -> None:
+def _put(buffer: UniformReplayBuffer, start: int, data: TensorDictBase) -> None:
     """Write ``data`` (``[n]``) to the slots of writes ``[start, start + n)``."""
-    index = torch.arange(start, start + data.shape[0]) % buffer.storage.max_size
-    buffer.storage.set(index, data.to(buffer.storage.device), set_cursor=False)
+    buffer.put(torch.arange(start, start + data.shape[0]) % buffer.capacity, data)

@@ -38,12 +38,12 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.objectives import LossModule
 
+from tqc_rl.envs import TRANSITION_KEYS
 from tqc_rl.goals.env import make_any_env
 from tqc_rl.overrides import split_override, to_yaml
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import CheckpointError, load_checkpoint
 from tqc_rl.train.config import TrainConfig, apply_overrides, config_from_dict, validate_config
-from tqc_rl.train.env import TRANSITION_KEYS
 
 CONFIG_FILE = "config.yaml"
 CHECKPOINT_FILE = Path("checkpoints") / "checkpoint.pt"

@@ -26,9 +26,18 @@ import torch
 from tensordict import TensorDictBase
 from torch import Tensor
 
+from tqc_rl.acting import exploratory_action
 from tqc_rl.train.algorithms import Algorithm
 from tqc_rl.train.config import TrainConfig, config_to_dict, validate_config
-from tqc_rl.train.loop import OnEvaluation, Trainer, TrainResult, show_progress, training_session
+from tqc_rl.train.loop import (
+    OnEvaluation,
+    Trainer,
+    TrainResult,
+    act_each,
+    iterate,
+    show_progress,
+    training_session,
+)
 from tqc_rl.train.rundir import CHECKPOINT_FILE, load_run, write_config
 from tqc_rl.update import Updater, VectorizedUpdater
 
@@ -51,7 +60,7 @@ class SeedUpdater:
 
 class BatchedPolicy:
     """The ``S`` seeds' exploratory actions in one forward: ``torch.vmap`` of
-    :meth:`~tqc_rl.train.algorithms.Algorithm.exploratory_action` over their stacked actor
+    :func:`~tqc_rl.acting.exploratory_action` over their stacked actor
     parameters.
 
     Args:
@@ -71,8 +80,10 @@ class BatchedPolicy:
 
     def _seed_action(self, params: TensorDictBase, observation: TensorDictBase,
                      noise: Tensor) -> Tensor:  # fmt: skip
-        with params.to_module(self.algorithm.policy):
-            return self.algorithm.exploratory_action(observation, noise)
+        algorithm = self.algorithm
+        with params.to_module(algorithm.policy):
+            return exploratory_action(algorithm.policy, observation, noise,
+                                      algorithm.exploration_sigma)  # fmt: skip
 
     def __call__(self, observation: TensorDictBase, noise: Tensor) -> Tensor:
         """Seed ``s``'s action ``[S, A]`` at its ``observation`` ``[S]`` for its standard
@@ -195,33 +206,34 @@ class VectorizedTrainer:
         return [trainer.finish() for trainer in self.trainers]
 
     def iterate(self) -> None:
-        """One iteration of every seed: its batch, action, env step and store, in its own
-        draws; then the seeds' updates as one; then their logs, evaluations, checkpoints."""
-        samples = [trainer.sample_update_batch() for trainer in self.trainers if trainer.updating]
-        for trainer, state in zip(self.trainers, self.act(), strict=True):
-            trainer.store(trainer.step_env(state))
-        if samples:
-            outputs = self.updater.step(torch.stack(samples))
-            for trainer, output in zip(self.trainers, outputs.unbind(0)):
-                trainer.record.add_metrics(trainer.step, output)
-        if self.trainers[0].boundary_due():
-            self._raise_if_any_diverged()
-            for trainer in self.trainers:
-                trainer.after_step()
+        """One iteration of every seed: the loop's :func:`~tqc_rl.train.loop.iterate` with
+        the seeds' actions in one forward (:meth:`act`) and their updates as one
+        (:meth:`update`)."""
+        iterate(self.trainers, self.act, self.update)
 
-    def act(self) -> list[TensorDictBase]:
+    def act(self, trainers: Sequence[Trainer]) -> list[TensorDictBase]:
         """Every seed's current state with its ``action``: in the random phase each seed's
         :meth:`~tqc_rl.train.loop.Trainer.act`; after it, each seed's noise from its own
         generator (after its update batch's draws, its single-seed order), then one
         :class:`BatchedPolicy` forward."""
-        first = self.trainers[0]
+        first = trainers[0]
         if first.acts_at_random:
-            return [trainer.act(trainer.state) for trainer in self.trainers]
+            return act_each(trainers)
         keys = first.algorithm.policy.in_keys
-        observation = torch.stack([t.state.select(*keys) for t in self.trainers]).to(first.device)
-        noise = torch.stack([t.standard_normal(t.state.batch_size) for t in self.trainers])
+        observation = torch.stack([t.state.select(*keys) for t in trainers]).to(first.device)
+        noise = torch.stack([t.standard_normal(t.state.batch_size) for t in trainers])
         actions = self.policy(observation, noise).cpu()  # the one host sync of an iteration
-        return [t.state.set("action", a) for t, a in zip(self.trainers, actions.unbind(0))]
+        return [t.state.set("action", a) for t, a in zip(trainers, actions.unbind(0))]
+
+    def update(
+        self, trainers: Sequence[Trainer], batches: Sequence[list[TensorDictBase]]
+    ) -> list[list[TensorDictBase]]:
+        """The seeds' updates (one batch each once they learn, none before) as one
+        :class:`~tqc_rl.update.VectorizedUpdater` step; each seed's loss outputs."""
+        if not batches[0]:
+            return [[] for _ in trainers]
+        outputs = self.updater.step(torch.stack([batch for (batch,) in batches]))
+        return [[output] for output in outputs.unbind(0)]
 
     def save_checkpoints(self) -> None:
         """Checkpoint every seed now."""

@@ -9,6 +9,7 @@ same constraint in every environment.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium
@@ -21,7 +22,7 @@ from torchrl.envs import (
     ActionScaling,
     Compose,
     DoubleToFloat,
-    GymEnv,
+    GymWrapper,
     RewardSum,
     StepCounter,
     Transform,
@@ -29,6 +30,7 @@ from torchrl.envs import (
 )
 from torchrl.envs.utils import step_mdp
 
+SUCCESS_KEY = "is_success"  # a goal env's success flag (tqc_rl.goals.SuccessReader)
 # The leaves of a transition the replay buffer keeps (what TD-style losses read).
 TRANSITION_KEYS = (
     "observation",
@@ -109,9 +111,15 @@ def make_gym_env(env_id: str, **make_kwargs: Any) -> gymnasium.Env:
     return UnitActionWrapper(env)
 
 
-def make_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
-    """A seeded TorchRL ``GymEnv`` acting in ``[-1, 1]``, with float32 observations,
-    episode reward and step count.
+def make_env(
+    env_id: str,
+    seed: int,
+    wrapper: Callable[[gymnasium.Env], gymnasium.Env] | None = None,
+    **gym_kwargs: Any,
+) -> TransformedEnv:
+    """A seeded TorchRL ``GymWrapper`` of ``gymnasium.make(env_id, **gym_kwargs)`` (wrapped
+    by ``wrapper`` when given) acting in ``[-1, 1]``, with float32 observations, episode
+    reward and step count.
 
     The action spec is ``[-1, 1]``; :class:`UnitActionScaling` maps actions to the
     environment's bounds. ``terminated`` and ``truncated`` (Gymnasium's time limit) stay
@@ -120,8 +128,9 @@ def make_env(env_id: str, seed: int, **gym_kwargs: Any) -> TransformedEnv:
     are not a continuous box.
     """
     _check_env_id(env_id)
+    gym_env = gymnasium.make(env_id, **gym_kwargs)
     env = TransformedEnv(
-        GymEnv(env_id, **gym_kwargs),
+        GymWrapper(gym_env if wrapper is None else wrapper(gym_env)),
         Compose(DoubleToFloat(), StepCounter(), RewardSum()),
     )
     action_spec = env.action_spec
@@ -146,13 +155,19 @@ def env_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
 
 
+def gymnasium_env(env: TransformedEnv) -> gymnasium.Env:
+    """The unwrapped Gymnasium env under a TorchRL env of :func:`make_env` (TorchRL's
+    wrappers hand attribute reads they do not define to the env they wrap)."""
+    return env.base_env.unwrapped
+
+
 def gym_rng_state(env: TransformedEnv) -> dict:
     """State of the Gymnasium environment's ``np_random`` (draws the reset noise)."""
-    return env.base_env._env.unwrapped.np_random.bit_generator.state
+    return gymnasium_env(env).np_random.bit_generator.state
 
 
 def set_gym_rng_state(env: TransformedEnv, state: dict) -> None:
-    env.base_env._env.unwrapped.np_random.bit_generator.state = state
+    gymnasium_env(env).np_random.bit_generator.state = state
 
 
 class EpisodeReplay(Transform):
@@ -210,12 +225,6 @@ class EpisodeReplay(Transform):
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         self._current = next_tensordict
         return next_tensordict
-
-    def record_step(self, action: Tensor, next_tensordict: TensorDictBase) -> None:
-        """Record a step taken without TorchRL's ``env.step`` (what :meth:`_inv_call` and
-        :meth:`_step` record): its unit ``action`` and next entries."""
-        self._episode_actions.append(action)
-        self._current = next_tensordict
 
     def get_extra_state(self) -> dict:
         actions = self._episode_actions
