@@ -8,7 +8,7 @@ noise hits both alike. Checkpoints are off. Evaluation is off unless ``--eval-in
 is given: then both evaluate ``--eval-episodes`` whole deterministic episodes at every
 multiple of it (the paper's protocol, scaled down): tqc_rl inside its loop
 (``eval.interval``, ``eval.episodes``), sb3 between ``learn`` chunks
-(:func:`bench.learning.evaluate_sb3`, as :mod:`bench.learning` does).
+(:func:`bench.learning_sb3.evaluate_sb3`, as :mod:`bench.learning` does).
 
 The report also splits each library's timed wall time into update, collection (acting,
 env step, storing) and evaluation, the rest being ``other`` (logging, loop overhead), by
