@@ -21,7 +21,7 @@ from collections.abc import Callable, Sequence
 import torch
 
 from bench.update_speed import ACT_DIM, Sizes, make_updater, random_transitions, torchrl_buffer
-from tqc_rl.update import VectorizedUpdater
+from tqc_rl.train.batched_seeds import VectorizedUpdater
 
 SMALL = Sizes(n_critics=2, critic_cells=(256, 256), actor_cells=(256, 256))
 

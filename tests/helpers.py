@@ -3,7 +3,9 @@ and the check that a command-line parser refuses bad input in one line."""
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 
 import pytest
 import torch
@@ -72,6 +74,33 @@ def outputs_from_one_seed(losses: Sequence[torch.nn.Module], batch: TensorDict, 
         torch.manual_seed(seed)
         outputs.append(loss(batch.clone()))
     return outputs
+
+
+def assert_checkpoint_refused(main: Callable[[list[str]], int], run_dir: Path, saved: object,
+                              message: str, capsys: pytest.CaptureFixture) -> None:  # fmt: skip
+    """Write ``saved`` as ``run_dir``'s checkpoint with a valid checksum: loading it raises
+    ``CheckpointError`` matching ``message``, ``tqc-rl train --resume`` and ``tqc-rl eval``
+    of ``run_dir`` exit with code 2 and that one line, and the file is kept."""
+    from tqc_rl.train.checkpoint import (
+        CheckpointError,
+        file_digest,
+        load_checkpoint,
+        write_checksums,
+    )
+    from tqc_rl.train.rundir import CHECKPOINT_FILE
+
+    checkpoint = run_dir / CHECKPOINT_FILE
+    checkpoint.parent.mkdir(parents=True)
+    torch.save(saved, checkpoint)
+    write_checksums(checkpoint, [file_digest(checkpoint)])  # intact: past the checksum
+    content = checkpoint.read_bytes()
+    with pytest.raises(CheckpointError, match=message):
+        load_checkpoint(checkpoint)
+    assert main(["train", "--resume", str(run_dir)]) == 2
+    assert main(["eval", str(run_dir)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(re.search(message, line) for line in err), err
+    assert checkpoint.read_bytes() == content
 
 
 def assert_refused(main: Callable[[list[str]], object], argv: list[str], message: str,

@@ -1,12 +1,13 @@
 """Actions live in [-1, 1] (the official code's RescaleAction), whatever the env's bounds."""
 
 import copy
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from helpers import transition_batch
+from helpers import assert_checkpoint_refused, transition_batch
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
@@ -14,12 +15,6 @@ from tqc_rl import TQCLoss, make_actor, make_critic
 from tqc_rl.cli import main
 from tqc_rl.envs import UnitActionWrapper, make_env, make_gym_env, scale_unit_action
 from tqc_rl.objectives import EnsembleSACLoss, auto_target_entropy
-from tqc_rl.train.checkpoint import (
-    CheckpointError,
-    file_digest,
-    load_checkpoint,
-    write_checksums,
-)
 from tqc_rl.train.config import apply_overrides
 from tqc_rl.train.loop import Trainer
 from tqc_rl.train.recipes import get_recipe
@@ -136,14 +131,5 @@ def test_training_loop_stores_and_acts_with_unit_actions(tmp_path: Path) -> None
 @pytest.mark.parametrize("saved", [{"format": "tqc_rl.checkpoint/2", "step": 300}, [1, 2]])
 def test_checkpoint_of_another_format_is_one_line_exit_2(saved, tmp_path: Path, capsys) -> None:
     checkpoint = tmp_path / "run" / CHECKPOINT_FILE
-    checkpoint.parent.mkdir(parents=True)
-    torch.save(saved, checkpoint)
-    write_checksums(checkpoint, [file_digest(checkpoint)])  # an intact file, of another format
-    content = checkpoint.read_bytes()
-    with pytest.raises(CheckpointError, match="reads only its own format"):
-        load_checkpoint(checkpoint)
-    assert main(["train", "--resume", str(tmp_path / "run")]) == 2
-    assert main(["eval", str(tmp_path / "run")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all(f"{checkpoint} is not a tqc_rl.checkpoint/4" in e for e in err)
-    assert checkpoint.read_bytes() == content
+    message = f"{re.escape(str(checkpoint))} is not a tqc_rl.checkpoint/4 .*reads only its own"
+    assert_checkpoint_refused(main, tmp_path / "run", saved, message, capsys)

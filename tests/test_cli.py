@@ -122,11 +122,22 @@ def test_a_default_run_prints_its_result_and_nothing_of_the_dependencies(tmp_pat
     assert _noise(run.stderr) == [], run.stderr
 
 
-def test_verbose_shows_the_dependencies(tmp_path) -> None:
+# Runs the CLI, then logs a TorchRL INFO line (what TorchRL's storages print when built).
+_THEN_TORCHRL_INFO = (
+    "import sys; from torchrl import torchrl_logger; from tqc_rl.cli import main; "
+    "code = main(sys.argv[1:]); torchrl_logger.info('a TorchRL note'); sys.exit(code)"
+)
+
+
+@pytest.mark.parametrize("verbose", [True, False])
+def test_verbose_shows_the_dependencies(verbose: bool, tmp_path) -> None:
     overrides = tiny_run({"total_steps": 20})
-    run = _tqc_rl("-v", "train", "quick", *overrides, f"logging.root={tmp_path}", cwd=tmp_path)
+    argv = [*(["-v"] if verbose else []), "train", "quick", *overrides, f"logging.root={tmp_path}"]
+    run = subprocess.run([sys.executable, "-c", _THEN_TORCHRL_INFO, *argv], capture_output=True,
+                         text=True, cwd=tmp_path, timeout=600)  # fmt: skip
     assert run.returncode == 0, run.stderr
-    assert "Initialized LazyTensorStorage" in run.stdout
+    assert run.stdout.startswith("completed at env step 20"), run.stdout
+    assert ("a TorchRL note" in run.stdout) is verbose, run.stdout
 
 
 @pytest.mark.parametrize("recipe", ["hopper", "halfcheetah"])

@@ -192,6 +192,21 @@ def test_restored_hopper_state_reproduces_the_trajectory_bitwise() -> None:
         capture_state(gymnasium.make("Pendulum-v1"))
 
 
+def test_gymnasium_time_limit_keeps_the_private_counters_we_read() -> None:
+    """docs/architecture.md's exceptions: ``TimeLimit._elapsed_steps`` and
+    ``_max_episode_steps`` (simulator.py, montecarlo.py) count as we assume."""
+    env = gymnasium.make("Hopper-v5", max_episode_steps=7)
+    limit = env
+    while not isinstance(limit, TimeLimit):
+        limit = limit.env
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(env.action_space.sample())
+    assert (limit._elapsed_steps, limit._max_episode_steps) == (3, 7)
+    limit._elapsed_steps = 6  # what restore_state writes: the next step is the last
+    assert env.step(env.action_space.sample())[3]
+
+
 def test_observations_are_preprocessed_like_the_training_env() -> None:
     torch_env = make_env("Hopper-v5", seed=5)
     expected = torch_env.reset()["observation"]

@@ -345,7 +345,7 @@ def test_compiled_update_with_the_options_matches_eager() -> None:
         (["algorithm=td3", "loss.top_quantiles_to_drop_per_net=none", "loss.pooled=false",
           "networks.n_quantiles=1", "optim.reset_temperature=true"],
          "optim.reset_temperature applies to a learned temperature"),
-        (["optim.actor_delay=0"], "optim.actor_delay must be >= 1, got 0"),
+        (["optim.actor_delay=0"], "optim.actor_delay must be an integer >= 1, got 0"),
         (["variant=TD3", "optim.actor_delay=2"],
          "optim.actor_delay=2 applies to algorithm=tqc and sac; td3 delays its actor by its own"),
     ],
@@ -528,7 +528,7 @@ def test_actor_delay_is_checked_passed_and_not_vectorized() -> None:
     validate_config(config)
     assert build_algorithm(config, specs).updater.actor_delay == 4
     assert build_algorithm(TrainConfig(), specs).updater.actor_delay == 1
-    from tqc_rl.update import VectorizedUpdater
+    from tqc_rl.train.batched_seeds import VectorizedUpdater
 
     with pytest.raises(ValueError, match=r"every update \(actor_delay=1\)"):
         VectorizedUpdater([Updater(build_loss(), actor_delay=2)])

@@ -370,7 +370,10 @@ def test_train_seeds_option_repeats_the_study_per_seed(capsys) -> None:
         (["train", "quick", "varient=QTD3"], "did you mean 'variant'?"),
         (["train", "quick", "algorithm=variant"], "algorithm must be one of tqc, sac, td3"),
         (["train", "quick", "algorithm=sca"], "did you mean 'sac'?"),
-        (["train", "appendix_f2", "loss.k=1.5"], "loss.k must be in [0, 1], got 1.5"),
+        (
+            ["train", "appendix_f2", "loss.k=1.5"],
+            "loss.k must be in [0, 1] (1: min over critics, 0: max), got 1.5",
+        ),
         (["train", "appendix_e", "loss.pooled=true"], "loss.pooled=true (P) needs truncation (T)"),
         (["train", "quick", "loss.k=0.5"], "loss.k applies only to algorithm=sac"),
         (["train", "quick", "algorithm=sac"], "algorithm=sac does not truncate"),

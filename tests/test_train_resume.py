@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from helpers import assert_checkpoint_refused
 
 from tqc_rl.cli import main
 from tqc_rl.replay import UniformReplayBuffer
@@ -16,7 +17,6 @@ from tqc_rl.train import loop as train_loop
 from tqc_rl.train.algorithms import build_algorithm
 from tqc_rl.train.checkpoint import (
     CHECKPOINT_FORMAT,
-    CheckpointError,
     file_digest,
     load_checkpoint,
     write_checksums,
@@ -147,19 +147,9 @@ def test_checkpoint_holds_only_the_filled_part_of_the_replay(tmp_path: Path) -> 
 
 def test_crafted_checkpoint_is_rejected_without_running_it(tmp_path: Path, capsys) -> None:
     marker = tmp_path / "pwned"
-    checkpoint = tmp_path / "run" / CHECKPOINT_FILE
-    checkpoint.parent.mkdir(parents=True)
-    torch.save({"format": "tqc_rl.checkpoint/3", "step": _Payload(marker)}, checkpoint)
-    write_checksums(checkpoint, [file_digest(checkpoint)])  # past the checksum, to the unpickler
-    content = checkpoint.read_bytes()
-    with pytest.raises(CheckpointError, match="refusing to load"):
-        load_checkpoint(checkpoint)
-    assert main(["train", "--resume", str(tmp_path / "run")]) == 2
-    assert main(["eval", str(tmp_path / "run")]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all("refusing to load" in line for line in err)
+    saved = {"format": "tqc_rl.checkpoint/3", "step": _Payload(marker)}  # to the unpickler
+    assert_checkpoint_refused(main, tmp_path / "run", saved, "refusing to load", capsys)
     assert not marker.exists()
-    assert checkpoint.read_bytes() == content
 
 
 @pytest.mark.parametrize("damage", ["truncate", "missing", "foreign"])

@@ -14,7 +14,8 @@ from test_tqc_loss import OBS, SPEC, make_batch, make_loss
 from tqc_rl.cli import main
 from tqc_rl.modules import make_critic, make_deterministic_actor
 from tqc_rl.objectives import QuantileTD3Loss
-from tqc_rl.update import CUDAGRAPH_WARMUP, TD3Updater, Updater, VectorizedUpdater, configure_tf32
+from tqc_rl.train.batched_seeds import VectorizedUpdater
+from tqc_rl.update import CUDAGRAPH_WARMUP, TD3Updater, Updater, configure_tf32
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -175,7 +176,8 @@ def _noisy_batch(seed: int, step: int):
 def test_vectorized_updater_equals_one_updater_per_seed(compile: bool) -> None:
     seeds = (0, 1, 2)
     alone = [Updater(_seed_loss(seed)) for seed in seeds]
-    vectorized = VectorizedUpdater([Updater(_seed_loss(seed)) for seed in seeds], compile=compile)
+    batched = [Updater(_seed_loss(seed)) for seed in seeds]
+    vectorized = VectorizedUpdater(batched, compile=compile)
     assert not vectorized.cudagraphs  # CPU: compiled, not captured
     for step in range(4):
         expected = [updater.step(_noisy_batch(seed, step)) for seed, updater in zip(seeds, alone)]
@@ -184,12 +186,14 @@ def test_vectorized_updater_equals_one_updater_per_seed(compile: bool) -> None:
         for index, output in enumerate(expected):
             for key in ("loss_qvalue", "loss_actor", "loss_alpha", "q_mean", "dropped_atoms"):
                 torch.testing.assert_close(outputs[index][key], output[key], atol=1e-5, rtol=1e-5)
-    for index, updater in enumerate(alone):
-        seed_state = {"loss": vectorized.losses[index].state_dict(),
-                      "optimizer": vectorized.seed_optimizer_state(index)}  # fmt: skip
+    for updater, seed_updater in zip(alone, batched):
+        seed_state = seed_updater.state_dict()  # what the seed's checkpoint holds
         own = updater.state_dict()
+        assert seed_state["critic_steps"] == own["critic_steps"] == 4
         for key, value in own["loss"].items():
             torch.testing.assert_close(seed_state["loss"][key], value, atol=1e-6, rtol=1e-5)
+            saved = seed_state["loss"][key]  # a copy, not a view of the S seeds' stack
+            assert saved.untyped_storage().nbytes() == saved.numel() * saved.element_size()
         for param, moments in own["optimizer"]["state"].items():
             for key, value in moments.items():
                 torch.testing.assert_close(

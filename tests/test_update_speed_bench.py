@@ -59,7 +59,7 @@ def test_loop_speed_bench_times_both_phases(capsys) -> None:
 def test_eval_speed_bench_times_every_contender(capsys) -> None:
     assert eval_speed.main(["--task", "Pendulum-v1", "--rounds", "1", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
-    assert set(result["us_per_step"]) == {"tqc_rl", "sb3", "torchrl loop"}
+    assert set(result["us_per_step"]) == {"tqc_rl", "sb3"}
     assert all(len(v) == 1 and v[0] > 0 for v in result["us_per_step"].values())
     assert result["tqc_rl_over_sb3"] > 0
 

@@ -14,8 +14,8 @@ What a loss user needs, at the top level:
 Everything else lives in its module: the other losses and pure functions in
 :mod:`tqc_rl.objectives` (``EnsembleSACLoss``, ``QuantileTD3Loss``, ...), the other networks
 in :mod:`tqc_rl.modules` (``EnsembleLinear``, ``make_deterministic_actor``,
-``make_torchrl_critics``), the other updaters in :mod:`tqc_rl.update` (``TD3Updater``,
-``VectorizedUpdater``).
+``make_torchrl_critics``), the other updater in :mod:`tqc_rl.update` (``TD3Updater``),
+and the training loop, which trains any TorchRL loss, in :mod:`tqc_rl.train`.
 """
 
 from tqc_rl.modules import QuantileCriticEnsemble, make_actor, make_critic

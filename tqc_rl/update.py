@@ -1,14 +1,15 @@
 """The updaters: one gradient update of a loss (loss, backward, optimizers, target update),
-optionally with a delayed actor, and TD3's delayed variant."""
+optionally with a delayed actor, and TD3's delayed variant (S seeds' batched update:
+:class:`tqc_rl.train.batched_seeds.VectorizedUpdater`)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import CudaGraphModule
-from torch import Tensor, nn
+from torch import Tensor
 from torch._functorch import config as functorch_config
 from torchrl.objectives import LossModule, SoftUpdate
 
@@ -70,6 +71,30 @@ def _check_delay(name: str, value: int) -> None:
     """Raise ``ValueError`` unless ``value`` (updates per actor step) is an integer >= 1."""
     if not isinstance(value, int) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+
+
+def check_optimizer_options(
+    *,
+    actor_lr: float,
+    critic_lr: float,
+    alpha_lr: float,
+    tau: float,
+    weight_decay: float,
+    adam_beta1: float,
+    actor_delay: int,
+) -> None:
+    """Raise ``ValueError`` naming the first of :class:`Updater`'s options out of range."""
+    for name, value in (("actor_lr", actor_lr), ("critic_lr", critic_lr),
+                        ("alpha_lr", alpha_lr)):  # fmt: skip
+        if not value > 0:
+            raise ValueError(f"{name} must be > 0, got {value}")
+    if not 0.0 < tau <= 1.0:
+        raise ValueError(f"tau must be in (0, 1], got {tau}")
+    if not weight_decay >= 0:
+        raise ValueError(f"weight_decay must be >= 0, got {weight_decay}")
+    if not 0.0 <= adam_beta1 < 1.0:
+        raise ValueError(f"adam_beta1 must be in [0, 1), got {adam_beta1}")
+    _check_delay("actor_delay", actor_delay)
 
 
 class Updater:
@@ -140,17 +165,9 @@ class Updater:
         compile: bool = False,
         cudagraphs: bool | None = None,
     ) -> None:
-        for name, value in (("actor_lr", actor_lr), ("critic_lr", critic_lr),
-                            ("alpha_lr", alpha_lr)):  # fmt: skip
-            if value <= 0:
-                raise ValueError(f"{name} must be > 0, got {value}")
-        if not 0.0 < tau <= 1.0:
-            raise ValueError(f"tau must be in (0, 1], got {tau}")
-        if not weight_decay >= 0:
-            raise ValueError(f"weight_decay must be >= 0, got {weight_decay}")
-        if not 0.0 <= adam_beta1 < 1.0:
-            raise ValueError(f"adam_beta1 must be in [0, 1), got {adam_beta1}")
-        _check_delay("actor_delay", actor_delay)
+        check_optimizer_options(actor_lr=actor_lr, critic_lr=critic_lr, alpha_lr=alpha_lr,
+                                tau=tau, weight_decay=weight_decay, adam_beta1=adam_beta1,
+                                actor_delay=actor_delay)  # fmt: skip
         self.actor_delay = actor_delay
         self.critic_steps = 0  # calls so far (state_dict keeps it: a resumed run's phase)
         self.loss = loss
@@ -339,118 +356,6 @@ class TD3Updater(Updater):
         return TensorDict(out, batch_size=[]).detach()
 
 
-class VectorizedUpdater:
-    """``S`` independent :class:`Updater` s (one per seed) applied in one batched update.
-
-    Each seed keeps its own networks, targets, temperature and Adam state; they are
-    stacked along a leading seed dimension and the loss runs once, ``torch.vmap``-ed over
-    the seeds, so every matmul is batched over seeds (the critics' ``EnsembleLinear``
-    over seeds x critics). The seeds share nothing: seed ``s``'s gradient is that of its
-    own loss, Adam and the soft target update act element by element, so each seed
-    evolves as its :class:`Updater` would alone (to floating-point reassociation).
-
-    The seeds' modules keep working on their own (a collection policy, a checkpoint):
-    after construction their parameters are views of the stacked ones. The batch holds the
-    seeds' samples, ``[S, B]``, with their reparameterisation draws under the loss's
-    ``action_noise`` key (see :meth:`step`): the loss draws nothing itself, so no seed's
-    numbers depend on the others.
-
-    Args:
-        updaters: one per seed, built alike (same loss class and sizes); their Adam
-            states (all empty, or loaded from checkpoints at one step) are carried over.
-
-    Keyword Args:
-        compile: run the batched update through ``torch.compile``; on CUDA it is also
-            captured as a CUDA graph and replayed, as :class:`Updater` does (its Adam is
-            then ``capturable``).
-    """
-
-    def __init__(self, updaters: Sequence[Updater], *, compile: bool = False) -> None:
-        if not updaters:
-            raise ValueError("updaters must hold at least one Updater")
-        if any(type(updater) is not Updater for updater in updaters):
-            raise ValueError("VectorizedUpdater batches plain Updater s (not TD3Updater)")
-        if any(updater.actor_delay != 1 for updater in updaters):
-            raise ValueError("VectorizedUpdater steps every actor at every update "
-                             "(actor_delay=1)")  # fmt: skip
-        self.losses = [updater.loss for updater in updaters]
-        first = updaters[0]
-        self.template = self.losses[0]  # runs each seed's loss with that seed's tensors
-        self.lerp_weight = first.lerp_weight
-        leaves = [TensorDict.from_module(loss) for loss in self.losses]
-        self.params = torch.stack(leaves).detach().clone()
-        trainable = {id(p) for group in first.optimizer.param_groups for p in group["params"]}
-        key_of = {id(leaf): key for key, leaf in leaves[0].items(True, True)}
-        for key, leaf in leaves[0].items(True, True):
-            if id(leaf) in trainable:
-                self.params.set(key, nn.Parameter(self.params.get(key)))
-        for index, seed_leaves in enumerate(leaves):  # each seed's tensors become views
-            for key, leaf in seed_leaves.items(True, True):
-                leaf.data = self.params.get(key).data[index]
-        self.cudagraphs = compile and first.device.type == "cuda"
-        groups = [
-            {**{k: v for k, v in group.items() if k != "params"},
-             "capturable": self.cudagraphs,  # step counts on the device, for the capture
-             "params": [self.params.get(key_of[id(p)]) for p in group["params"]]}
-            for group in first.optimizer.param_groups
-        ]  # fmt: skip
-        self.optimizer = torch.optim.Adam(groups)
-        self._load_seed_optimizers([updater.optimizer for updater in updaters])
-        self.target_pairs = soft_update_pairs(self.params)
-        self._compiled = compile_update(self._update) if compile else self._update
-        self._run = graph_replay(self._compiled, self.cudagraphs)
-
-    def _load_seed_optimizers(self, optimizers: Sequence[torch.optim.Optimizer]) -> None:
-        """Stack the seeds' Adam states (all empty, or all at the same step) into ours."""
-        states = [optimizer.state_dict() for optimizer in optimizers]
-        if not states[0]["state"]:
-            return
-        stacked = {}
-        for index, first in states[0]["state"].items():
-            per_seed = [state["state"][index] for state in states]
-            steps = {float(entry["step"]) for entry in per_seed}
-            if len(steps) != 1:
-                raise ValueError(f"the seeds' optimizers are at different steps: {sorted(steps)}")
-            stacked[index] = {
-                "step": first["step"],
-                **{k: torch.stack([entry[k] for entry in per_seed]) for k in first if k != "step"},
-            }
-        groups = self.optimizer.state_dict()["param_groups"]
-        self.optimizer.load_state_dict({"state": stacked, "param_groups": groups})
-
-    def seed_optimizer_state(self, index: int) -> dict:
-        """Seed ``index``'s Adam state, in the format of its own :class:`Updater`'s."""
-        state = self.optimizer.state_dict()
-        per_seed = {
-            key: {k: v if k == "step" else v[index].clone() for k, v in entry.items()}
-            for key, entry in state["state"].items()
-        }
-        return {"state": per_seed, "param_groups": state["param_groups"]}
-
-    def _seed_loss(
-        self, params: TensorDictBase, batch: TensorDictBase
-    ) -> tuple[Tensor, TensorDict]:
-        with params.to_module(self.template):
-            out = self.template(batch)
-        return total_loss(out), out
-
-    def _update(self, batch: TensorDictBase) -> TensorDict:
-        totals, out = torch.vmap(self._seed_loss, (0, 0), randomness="error")(self.params, batch)
-        self.optimizer.zero_grad(set_to_none=True)
-        totals.sum().backward()
-        self.optimizer.step()
-        _eager_lerp(*self.target_pairs, self.lerp_weight)
-        return out.detach()
-
-    def step(self, batch: TensorDictBase) -> TensorDict:
-        """One update of every seed on ``batch`` ``[S, B]``; the outputs, ``[S]``, detached.
-
-        ``batch`` must hold ``action_noise`` ``[S, B, A]`` and ``("next", "action_noise")``
-        (with CUDA graphs: the same keys and shapes every call).
-        """
-        return self._run(batch)
-
-
 def soft_update_pairs(params: TensorDictBase) -> tuple[list[Tensor], list[Tensor]]:
     """The leaves of each ``target_<name>_params`` entry of ``params`` and the
     ``<name>_params`` leaves they follow, in one order: what ``SoftUpdate`` steps.
@@ -472,9 +377,3 @@ def lerp(targets: list[Tensor], sources: list[Tensor], weight: float) -> None:
     if targets:
         with torch.no_grad():
             torch._foreach_lerp_(targets, sources, weight)
-
-
-@torch.compiler.disable
-def _eager_lerp(targets: list[Tensor], sources: list[Tensor], weight: float) -> None:
-    """:func:`lerp` outside ``torch.compile`` (the vectorized update compiles around it)."""
-    lerp(targets, sources, weight)

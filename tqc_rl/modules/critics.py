@@ -5,6 +5,7 @@ and the scalar critics run)."""
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -274,32 +275,15 @@ class SingleNetwork(nn.Module):
     """One network with the options of :class:`QuantileCriticEnsemble`: a one-member
     ensemble, ``out_features`` wide.
 
+    ``options``: :class:`QuantileCriticEnsemble`'s keyword arguments (``num_cells``,
+    ``activation``, ``layer_norm``, ``dropout``, ``block``, ``device``, ...).
     ``forward(*inputs)``: inputs ``[*batch, d_i]`` (concatenated) -> ``[*batch, out]``.
     """
 
-    def __init__(
-        self,
-        in_features: int,
-        out_features: int,
-        *,
-        num_cells: Sequence[int],
-        activation: type[nn.Module] = nn.ReLU,
-        layer_norm: bool = False,
-        dropout: float = 0.0,
-        block: str = "mlp",
-        device: torch.device | str | None = None,
-    ) -> None:
+    def __init__(self, in_features: int, out_features: int, **options: Any) -> None:
         super().__init__()
         self.ensemble = QuantileCriticEnsemble(
-            in_features,
-            n_critics=1,
-            n_quantiles=out_features,
-            num_cells=num_cells,
-            activation=activation,
-            layer_norm=layer_norm,
-            dropout=dropout,
-            block=block,
-            device=device,
+            in_features, n_critics=1, n_quantiles=out_features, **options
         )
 
     def forward(self, *inputs: Tensor) -> Tensor:

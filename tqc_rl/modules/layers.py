@@ -199,7 +199,8 @@ class _ReLUFromOutput(torch.autograd.Function):
     saved anyway (the next layer's weight gradient needs it), so this backward costs no
     memory.
 
-    Traced by ``torch.compile`` inside ``torch.vmap`` (:class:`~tqc_rl.update.VectorizedUpdater`),
+    Traced by ``torch.compile`` inside ``torch.vmap``
+    (:class:`~tqc_rl.train.batched_seeds.VectorizedUpdater`),
     dynamo differentiates the forward instead of calling :meth:`backward`, so while
     compiling the forward is the straight-through form ``out + (x - x.detach()) * sign(out)``:
     the same values and the same ``grad * sign(out)`` gradient, with no mask. An infinite

@@ -53,6 +53,17 @@ class MaxEntropyOptions(CriticLossOptions, total=False):
     crossq: bool
 
 
+def check_loss_options(*, kappa: float = 1.0, gamma: float = 0.99, alpha_init: float = 1.0) -> None:
+    """Raise ``ValueError`` naming the first loss option out of range: the Huber ``kappa``
+    (> 0), the discount ``gamma`` (in [0, 1]), the initial temperature ``alpha_init`` (> 0)."""
+    if not kappa > 0:
+        raise ValueError(f"kappa must be > 0, got {kappa}")
+    if not 0.0 <= gamma <= 1.0:
+        raise ValueError(f"gamma must be in [0, 1], got {gamma}")
+    if not alpha_init > 0:
+        raise ValueError(f"alpha_init must be > 0, got {alpha_init}")
+
+
 def reduce_loss(loss: Tensor, reduction: Reduction, weights: Tensor | None = None) -> Tensor:
     """Reduce a per-sample loss ``[*B]`` over the batch, weighted by ``weights`` if given.
 
@@ -144,8 +155,7 @@ class EnsembleCriticLoss(LossModule):
         reduction: Reduction = "mean",
         use_prioritized_weights: Literal["auto"] | bool = "auto",
     ) -> None:
-        if kappa <= 0:
-            raise ValueError(f"kappa must be > 0, got {kappa}")
+        check_loss_options(kappa=kappa)
         if reduction not in ("mean", "sum", "none"):
             raise ValueError(f"reduction must be 'mean', 'sum' or 'none', got {reduction!r}")
         super().__init__()
@@ -176,8 +186,7 @@ class EnsembleCriticLoss(LossModule):
         if unknown:
             raise ValueError(f"make_value_estimator accepts only gamma, got {sorted(unknown)}")
         gamma = float(hyperparams.get("gamma", self.gamma))
-        if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"gamma must be in [0, 1], got {gamma}")
+        check_loss_options(gamma=gamma)
         self.value_type = value_type
         self.gamma = gamma
         return self
@@ -311,8 +320,8 @@ class MaxEntropyLoss(EnsembleCriticLoss):
         """Configurable tensordict keys; adds ``log_prob``, written by the actor, and
         ``action_noise``: optional standard-normal draws ``[*B, A]`` (in the batch, and
         under ``"next"`` for the target's actions) that the reparameterised actions use
-        instead of fresh ones (:class:`~tqc_rl.update.VectorizedUpdater` draws them from
-        each seed's own generator)."""
+        instead of fresh ones (:class:`~tqc_rl.train.batched_seeds.VectorizedUpdater`
+        draws them from each seed's own generator)."""
 
         log_prob: NestedKey = "action_log_prob"
         action_noise: NestedKey = "action_noise"
@@ -339,8 +348,7 @@ class MaxEntropyLoss(EnsembleCriticLoss):
             raise ValueError("crossq=True keeps no target critics: delay_qvalue must be "
                              "False or None")  # fmt: skip
         delay_qvalue = not crossq if delay_qvalue is None else delay_qvalue
-        if alpha_init <= 0:
-            raise ValueError(f"alpha_init must be > 0, got {alpha_init}")
+        check_loss_options(alpha_init=alpha_init)
         for name, value in (("min_alpha", min_alpha), ("max_alpha", max_alpha)):
             if value is not None and value <= 0:
                 raise ValueError(f"{name} must be > 0 or None, got {value}")

@@ -207,7 +207,7 @@ def dropped_atom_proportions(counts: Tensor, drop_per_net: int) -> tuple[Tensor,
     return share.sort(dim=-1, descending=True).values.mean(0), share.mean(0)
 
 
-def _check_k(k: float) -> float:
+def check_k(k: float) -> float:
     """Validate the min/max interpolation coefficient ``k`` of :func:`min_max_combination`."""
     if not 0.0 <= k <= 1.0:
         raise ValueError(f"k must be in [0, 1] (1: min over critics, 0: max), got {k}")
@@ -229,7 +229,7 @@ def min_max_combination(atoms: Tensor, k: float = 1.0) -> Tensor:
     Returns:
         Combined atoms in ascending order, shape ``[*B, M]``.
     """
-    _check_k(k)
+    check_k(k)
     if atoms.ndim < 2 or atoms.shape[-2] < 2:
         raise ValueError(
             f"atoms must be [*B, N, M] with N >= 2 critics to take a min/max over, got shape "

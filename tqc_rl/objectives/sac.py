@@ -9,7 +9,7 @@ from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
 from torch import Tensor
 
 from tqc_rl.objectives.common import MaxEntropyLoss, MaxEntropyOptions
-from tqc_rl.objectives.functional import _check_k, critic_regression_loss, min_max_combination
+from tqc_rl.objectives.functional import check_k, critic_regression_loss, min_max_combination
 
 
 class EnsembleSACLoss(MaxEntropyLoss):
@@ -77,7 +77,7 @@ class EnsembleSACLoss(MaxEntropyLoss):
         quantile: bool = False,
         **options: Unpack[MaxEntropyOptions],
     ) -> None:
-        _check_k(k)
+        check_k(k)
         n_critics = getattr(qvalue_network.module, "n_critics", None)
         n_quantiles = getattr(qvalue_network.module, "n_quantiles", None)
         if n_critics is not None and n_critics < 2:

@@ -7,6 +7,7 @@ which are configs (:func:`tqc_rl.train.config.apply_variant`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -54,6 +55,11 @@ class Algorithm(NamedTuple):
     updater: Updater
     exploration_sigma: float | None = None
     normalizer: RunningNormalizer | None = None
+
+
+AlgorithmBuilder = Callable[[TrainConfig, EnvSpecs], Algorithm]
+"""What the loop calls to build a run's :class:`Algorithm` (:func:`build_algorithm`, or a
+user's own: any TorchRL ``LossModule`` with an :class:`~tqc_rl.update.Updater`)."""
 
 
 def build_algorithm(config: TrainConfig, specs: EnvSpecs) -> Algorithm:

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import copy
 import difflib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -13,6 +14,9 @@ import torch
 from tqc_rl import overrides
 from tqc_rl.goals.her import STRATEGIES as HER_STRATEGIES
 from tqc_rl.modules import BIG_CRITIC_CELLS, RESET_LAYERS, check_network_options
+from tqc_rl.objectives.common import check_loss_options
+from tqc_rl.objectives.functional import check_k
+from tqc_rl.update import check_optimizer_options
 from tqc_rl.variants import parse_variant, td3_variant_name
 
 ALGORITHMS = ("tqc", "sac", "td3")
@@ -252,11 +256,31 @@ DEFAULT_ATOMS = 25  # M of a Q variant when the config has scalar critics (Table
 DEFAULT_DROP = 2  # d of a T variant when the config has no truncation
 
 
+@contextmanager
+def named_by_keys(section: str, arguments: Sequence[str]) -> Iterator[None]:
+    """Re-raise a component's ``ValueError`` about one of its ``arguments`` (its message
+    starts with the argument's name) as one about the config key ``<section>.<name>``."""
+    try:
+        yield
+    except ValueError as error:
+        name, _, rest = str(error).partition(" ")
+        if name not in arguments:
+            raise
+        raise ValueError(f"{section}.{name} {rest}") from None
+
+
 def validate_config(config: TrainConfig) -> None:
     """Check value ranges and cross-field constraints; raise ``ValueError`` naming the key.
 
-    The environment id and action space are checked when the environment is built
-    (:func:`tqc_rl.envs.make_env`).
+    The components' options are checked by the components' own checks
+    (:func:`~tqc_rl.modules.check_network_options`,
+    :func:`~tqc_rl.objectives.common.check_loss_options`,
+    :func:`~tqc_rl.objectives.functional.check_k`,
+    :func:`~tqc_rl.update.check_optimizer_options`), their errors named by config key
+    (:func:`named_by_keys`); the rest are the config's own: counts and intervals, choices,
+    and the rules between fields. The environment id and action space are checked when the
+    environment is built (:func:`tqc_rl.envs.make_env`). The loop runs it once per run
+    (:class:`~tqc_rl.train.loop.Trainer`).
     """
     at_least = {
         "seed": (config.seed, 0),  # Gymnasium and NumPy seeds are non-negative
@@ -268,7 +292,6 @@ def validate_config(config: TrainConfig) -> None:
         "loss.top_quantiles_to_drop_per_net": (config.loss.top_quantiles_to_drop_per_net or 0, 0),
         "replay.batch_size": (config.replay.batch_size, 1),
         "optim.utd": (config.optim.utd, 1),
-        "optim.actor_delay": (config.optim.actor_delay, 1),
         "her.n_sampled_goal": (config.her.n_sampled_goal, 1),
         "replay.capacity": (config.replay.capacity, config.replay.batch_size),
         "eval.interval": (config.eval.interval, 1),
@@ -286,11 +309,17 @@ def validate_config(config: TrainConfig) -> None:
                        ("networks.critic_cells", config.networks.critic_cells)):  # fmt: skip
         if any(width < 1 for width in cells):
             raise ValueError(f"{key} entries must be >= 1, got {cells}")
-    if config.networks.critic_hidden_dtype not in CRITIC_HIDDEN_DTYPES:
-        raise ValueError(
-            f"networks.critic_hidden_dtype must be one of {', '.join(CRITIC_HIDDEN_DTYPES)}, "
-            f"got {config.networks.critic_hidden_dtype!r}"
-        )
+    choices = {
+        "networks.critic_hidden_dtype": (config.networks.critic_hidden_dtype,
+                                         CRITIC_HIDDEN_DTYPES),
+        "logging.backend": (config.logging.backend, LOGGER_BACKENDS),
+        "her.strategy": (config.her.strategy, HER_STRATEGIES),
+        "env.non_finite": (config.env.non_finite, NON_FINITE_POLICIES),
+        "optim.reset_layers": (config.optim.reset_layers, RESET_LAYERS),
+    }  # fmt: skip
+    for key, (value, allowed) in choices.items():
+        if value not in allowed:
+            raise ValueError(f"{key} must be one of {', '.join(allowed)}, got {value!r}")
     _validate_network_options(config)
     drop, atoms = config.loss.top_quantiles_to_drop_per_net, config.networks.n_quantiles
     if drop is not None and drop >= atoms:
@@ -298,34 +327,15 @@ def validate_config(config: TrainConfig) -> None:
             f"loss.top_quantiles_to_drop_per_net must be < networks.n_quantiles ({atoms}), "
             f"got {drop}"
         )
-    positive = {
-        "loss.kappa": config.loss.kappa,
-        "loss.alpha_init": config.loss.alpha_init,
-        "optim.actor_lr": config.optim.actor_lr,
-        "optim.critic_lr": config.optim.critic_lr,
-        "optim.alpha_lr": config.optim.alpha_lr,
-    }
-    for key, value in positive.items():
-        if not value > 0:
-            raise ValueError(f"{key} must be > 0, got {value}")
-    if not 0.0 <= config.loss.gamma <= 1.0:
-        raise ValueError(f"loss.gamma must be in [0, 1], got {config.loss.gamma}")
-    if not 0.0 < config.optim.tau <= 1.0:
-        raise ValueError(f"optim.tau must be in (0, 1], got {config.optim.tau}")
-    if config.logging.backend not in LOGGER_BACKENDS:
-        raise ValueError(
-            f"logging.backend must be one of {', '.join(LOGGER_BACKENDS)}, "
-            f"got {config.logging.backend!r}"
-        )
-    if config.her.strategy not in HER_STRATEGIES:
-        raise ValueError(
-            f"her.strategy must be one of {', '.join(HER_STRATEGIES)}, got {config.her.strategy!r}"
-        )
-    if config.env.non_finite not in NON_FINITE_POLICIES:
-        raise ValueError(
-            f"env.non_finite must be one of {', '.join(NON_FINITE_POLICIES)}, "
-            f"got {config.env.non_finite!r}"
-        )
+    loss, optim = config.loss, config.optim
+    with named_by_keys("loss", ("kappa", "gamma", "alpha_init", "k")):
+        check_loss_options(kappa=loss.kappa, gamma=loss.gamma, alpha_init=loss.alpha_init)
+        if loss.k is not None:
+            check_k(loss.k)
+    options = ("actor_lr", "critic_lr", "alpha_lr", "tau", "weight_decay", "adam_beta1",
+               "actor_delay")  # fmt: skip
+    with named_by_keys("optim", options):
+        check_optimizer_options(**{name: getattr(optim, name) for name in options})
     try:
         device = torch.device(config.device)
     except RuntimeError:
@@ -333,17 +343,6 @@ def validate_config(config: TrainConfig) -> None:
                          f"{config.device!r}") from None  # fmt: skip
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ValueError(f"device is {config.device!r} but CUDA is not available")
-    if config.loss.k is not None and not 0.0 <= config.loss.k <= 1.0:
-        raise ValueError(f"loss.k must be in [0, 1], got {config.loss.k}")
-    if not config.optim.weight_decay >= 0:
-        raise ValueError(f"optim.weight_decay must be >= 0, got {config.optim.weight_decay}")
-    if not 0.0 <= config.optim.adam_beta1 < 1.0:
-        raise ValueError(f"optim.adam_beta1 must be in [0, 1), got {config.optim.adam_beta1}")
-    if config.optim.reset_layers not in RESET_LAYERS:
-        raise ValueError(
-            f"optim.reset_layers must be one of {', '.join(RESET_LAYERS)}, "
-            f"got {config.optim.reset_layers!r}"
-        )
     _validate_env_batch(config)
     _validate_algorithm(config)
 

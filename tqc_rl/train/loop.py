@@ -38,7 +38,7 @@ from tqc_rl.goals.env import make_any_env
 from tqc_rl.goals.her import HER_KEYS, HindsightRelabeller
 from tqc_rl.objectives.common import MaxEntropyLoss
 from tqc_rl.replay import UniformReplayBuffer
-from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
+from tqc_rl.train.algorithms import AlgorithmBuilder, EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import (
     RunParts,
     load_run_state,
@@ -167,7 +167,8 @@ class Trainer:
     :func:`~tqc_rl.envs.env_seed`, with :class:`~tqc_rl.envs.EpisodeReplay`, so
     its episode is part of the checkpoint; stepped by TorchRL's ``step_and_maybe_reset``)
     and the evaluation env
-    (seeded with ``seed + EVAL_SEED_OFFSET``), the algorithm from the registry, the replay
+    (seeded with ``seed + EVAL_SEED_OFFSET``), the algorithm (``algorithm(config, specs)``;
+    ``None``: :func:`~tqc_rl.train.algorithms.build_algorithm`), the replay
     buffer on ``config.device`` (:class:`~tqc_rl.replay.UniformReplayBuffer`)
     and the run's :class:`RunRecord` (logger; ``on_evaluation(step, mean, std)`` is called
     after each evaluation is recorded). Bad config values raise ``ValueError`` before anything is
@@ -183,6 +184,7 @@ class Trainer:
         run_dir: Path | None = None,
         *,
         on_evaluation: OnEvaluation | None = None,
+        algorithm: AlgorithmBuilder | None = None,
     ) -> None:
         validate_config(config)
         self.config = config
@@ -198,7 +200,7 @@ class Trainer:
             observation_dim=self.env.observation_spec["observation"].shape[-1],
             action_spec=self.env.action_spec,
         )
-        self.algorithm = build_algorithm(config, specs)
+        self.algorithm = (algorithm or build_algorithm)(config, specs)
         her = config.her
         self.relabeller = (
             HindsightRelabeller.for_env(
@@ -570,15 +572,19 @@ def train(
     run_dir: str | Path | None = None,
     *,
     on_evaluation: OnEvaluation | None = None,
+    algorithm: AlgorithmBuilder | None = None,
 ) -> TrainResult:
     """Start a run of ``config`` in ``run_dir`` (default: :func:`new_run_dir`).
 
     ``on_evaluation(step, mean, std)`` is called after each evaluation is recorded (e.g.
-    to report it to a sweep). Raises :class:`RunLockedError` when another process holds
-    ``run_dir``.
+    to report it to a sweep). ``algorithm(config, specs)`` builds the policy, loss and
+    updater (``None``: :func:`~tqc_rl.train.algorithms.build_algorithm`, from the config's
+    ``algorithm``, ``networks``, ``loss`` and ``optim`` keys); a builder of one's own trains
+    any TorchRL ``LossModule`` with the same run directory, checkpoints, resume,
+    evaluation and logs (docs/training.md). Raises :class:`RunLockedError` when another
+    process holds ``run_dir``.
     """
-    validate_config(config)
-    trainer = Trainer(config, run_dir, on_evaluation=on_evaluation)
+    trainer = Trainer(config, run_dir, on_evaluation=on_evaluation, algorithm=algorithm)
     try:
         write_config(trainer.run_dir, config)
         return trainer.run()
@@ -591,15 +597,17 @@ def resume(
     overrides: Sequence[str] = (),
     *,
     on_evaluation: OnEvaluation | None = None,
+    algorithm: AlgorithmBuilder | None = None,
 ) -> TrainResult:
     """Continue the run in ``run_dir`` from its checkpoint (see :func:`load_run`).
 
-    ``on_evaluation`` as in :func:`train` (for the evaluations after the checkpoint).
-    Raises :class:`RunLockedError`, before changing anything, when another process holds
-    ``run_dir``.
+    ``on_evaluation`` as in :func:`train` (for the evaluations after the checkpoint);
+    ``algorithm``: the builder the run was started with (a checkpoint holds the state, not
+    the code, of a builder of one's own). Raises :class:`RunLockedError`, before changing
+    anything, when another process holds ``run_dir``.
     """
     config, state = load_run(run_dir, overrides)
-    trainer = Trainer(config, Path(run_dir), on_evaluation=on_evaluation)
+    trainer = Trainer(config, Path(run_dir), on_evaluation=on_evaluation, algorithm=algorithm)
     try:
         trainer.load_state_dict(state)
         write_config(trainer.run_dir, config)

@@ -43,7 +43,7 @@ from tqc_rl.goals.env import make_any_env
 from tqc_rl.overrides import split_override, to_yaml
 from tqc_rl.train.algorithms import EnvSpecs, build_algorithm
 from tqc_rl.train.checkpoint import CheckpointError, load_checkpoint
-from tqc_rl.train.config import TrainConfig, apply_overrides, config_from_dict, validate_config
+from tqc_rl.train.config import TrainConfig, apply_overrides, config_from_dict
 
 CONFIG_FILE = "config.yaml"
 CHECKPOINT_FILE = Path("checkpoints") / "checkpoint.pt"
@@ -166,7 +166,8 @@ def read_stop_request(run_dir: Path) -> int | None:
 
 
 def load_run(run_dir: str | Path, overrides: Sequence[str] = ()) -> tuple[TrainConfig, dict]:
-    """Config and checkpoint of a run directory, checked; nothing is written.
+    """Config and checkpoint of a run directory (the config is validated by the
+    :class:`~tqc_rl.train.loop.Trainer` that continues it); nothing is written.
 
     ``overrides`` may change only :data:`RESUME_OVERRIDABLE` keys. Raises
     ``ValueError`` (:class:`CheckpointError`) for a missing directory or checkpoint, a
@@ -188,9 +189,7 @@ def load_run(run_dir: str | Path, overrides: Sequence[str] = ()) -> tuple[TrainC
             raise ValueError(
                 f"when resuming only {', '.join(RESUME_OVERRIDABLE)} can be overridden, got {key!r}"
             )
-    config = apply_overrides(config, overrides)
-    validate_config(config)
-    return config, state
+    return apply_overrides(config, overrides), state
 
 
 def transition_bytes(env: EnvBase) -> int:

@@ -3,8 +3,9 @@
 :class:`VectorizedTrainer` holds one :class:`~tqc_rl.train.loop.Trainer` per seed (its
 env, replay buffer, evaluation env, run directory, logs and checkpoints, the
 same as a single-seed run's) and replaces their ``S`` updates by one
-:class:`~tqc_rl.update.VectorizedUpdater` step over the stacked networks, and their ``S``
-collecting forwards by one :class:`BatchedPolicy` forward over the stacked actors.
+:class:`~tqc_rl.train.batched_seeds.VectorizedUpdater` step over the stacked networks,
+and their ``S`` collecting forwards by one
+:class:`~tqc_rl.train.batched_seeds.BatchedPolicy` forward over the stacked actors.
 
 Each seed draws every random number of its loop (exploration, replay sampling, the
 update's reparameterisation noise) from its own ``Trainer.generator``, in the order its
@@ -24,11 +25,9 @@ from typing import Any
 
 import torch
 from tensordict import TensorDictBase
-from torch import Tensor
 
-from tqc_rl.acting import exploratory_action
-from tqc_rl.train.algorithms import Algorithm
-from tqc_rl.train.config import TrainConfig, config_to_dict, validate_config
+from tqc_rl.train.batched_seeds import BatchedPolicy, VectorizedUpdater
+from tqc_rl.train.config import TrainConfig, config_to_dict
 from tqc_rl.train.loop import (
     OnEvaluation,
     Trainer,
@@ -39,63 +38,14 @@ from tqc_rl.train.loop import (
     training_session,
 )
 from tqc_rl.train.rundir import CHECKPOINT_FILE, load_run, write_config
-from tqc_rl.update import Updater, VectorizedUpdater
+from tqc_rl.update import Updater
 
 VECTORIZABLE_ALGORITHMS = ("tqc", "sac")
 
 
-class SeedUpdater:
-    """Seed ``index``'s view of a :class:`~tqc_rl.update.VectorizedUpdater`, for its
-    checkpoint: ``state_dict()`` is that of the seed's own :class:`~tqc_rl.update.Updater`
-    (its networks, copied out of the stacked ones, and its slice of the Adam state)."""
-
-    def __init__(self, updater: VectorizedUpdater, index: int) -> None:
-        self.vectorized, self.index = updater, index
-        self.loss = updater.losses[index]
-
-    def state_dict(self) -> dict:
-        loss_state = {key: value.clone() for key, value in self.loss.state_dict().items()}
-        return {"loss": loss_state, "optimizer": self.vectorized.seed_optimizer_state(self.index)}
-
-
-class BatchedPolicy:
-    """The ``S`` seeds' exploratory actions in one forward: ``torch.vmap`` of
-    :func:`~tqc_rl.acting.exploratory_action` over their stacked actor
-    parameters.
-
-    Args:
-        algorithm: one seed's (its ``policy`` runs each seed's parameters in turn).
-        params: the seeds' actor parameters ``[S]``, keyed as ``TensorDict.from_module``
-            of ``algorithm.policy`` (the :class:`~tqc_rl.update.VectorizedUpdater`'s
-            stacked ``actor_network_params``, so updates show at once).
-
-    Keyword Args:
-        compile: run the batched forward through ``torch.compile``.
-    """
-
-    def __init__(self, algorithm: Algorithm, params: TensorDictBase, *, compile: bool) -> None:
-        self.algorithm, self.params = algorithm, params
-        actions = torch.vmap(self._seed_action, (0, 0, 0), randomness="error")
-        self._run = torch.compile(actions) if compile else actions
-
-    def _seed_action(self, params: TensorDictBase, observation: TensorDictBase,
-                     noise: Tensor) -> Tensor:  # fmt: skip
-        algorithm = self.algorithm
-        with params.to_module(algorithm.policy):
-            return exploratory_action(algorithm.policy, observation, noise,
-                                      algorithm.exploration_sigma)  # fmt: skip
-
-    def __call__(self, observation: TensorDictBase, noise: Tensor) -> Tensor:
-        """Seed ``s``'s action ``[S, A]`` at its ``observation`` ``[S]`` for its standard
-        normal draws ``noise`` ``[S, A]`` (what its own policy gives, to floating-point
-        reassociation)."""
-        with torch.no_grad():
-            return self._run(self.params, observation, noise)
-
-
 def check_vectorizable(configs: Sequence[TrainConfig]) -> None:
     """Raise ``ValueError`` unless ``configs`` differ only by distinct seeds of one algorithm
-    that :class:`~tqc_rl.update.VectorizedUpdater` batches."""
+    that :class:`~tqc_rl.train.batched_seeds.VectorizedUpdater` batches."""
     if not configs:
         raise ValueError("vectorized training needs at least one config")
     first = configs[0]
@@ -119,7 +69,6 @@ def check_vectorizable(configs: Sequence[TrainConfig]) -> None:
             raise ValueError(f"{key} is not supported with vectorized seeds (--vectorize)")
     reference = {**config_to_dict(first), "seed": None}
     for config in configs:
-        validate_config(config)
         if {**config_to_dict(config), "seed": None} != reference:
             raise ValueError(
                 "vectorized seeds must share every config value except seed; "
@@ -140,11 +89,13 @@ class VectorizedTrainer:
         on_evaluation: called after each evaluation of the first seed, as in
             :func:`~tqc_rl.train.loop.train` (a sweep trial reports it).
 
-    Every seed samples its update's batch and draws its exploration noise, the seeds act
-    in one :class:`BatchedPolicy` forward, every seed takes its env step and stores it,
-    then the ``S`` updates run as one :class:`~tqc_rl.update.VectorizedUpdater` step
-    (after the env steps: unlike a single-seed run's, they do not overlap them), then
-    every seed logs, evaluates and checkpoints as its single-seed run would. SIGINT and
+    Each iteration is the loop's :func:`~tqc_rl.train.loop.iterate`, in a single-seed
+    run's order: every seed samples its update's batch, the seeds act in one
+    :class:`~tqc_rl.train.batched_seeds.BatchedPolicy` forward (each with its own noise),
+    the ``S`` updates start as one
+    :class:`~tqc_rl.train.batched_seeds.VectorizedUpdater` step, every seed takes its env
+    step and stores it, then logs, evaluates and checkpoints as its single-seed run would
+    (each seed's own :class:`~tqc_rl.update.Updater` checkpoints its slice). SIGINT and
     SIGTERM checkpoint every seed. A non-finite loss in any seed stops them all before any
     checkpoint is written, so the seeds' checkpoints stay at one step.
     """
@@ -181,9 +132,6 @@ class VectorizedTrainer:
         except BaseException:
             self.close()
             raise
-        for index, trainer in enumerate(self.trainers):
-            view = SeedUpdater(self.updater, index)
-            trainer.algorithm = trainer.algorithm._replace(updater=view)
 
     def request_stop(self, signum: int) -> None:
         for trainer in self.trainers:
@@ -215,7 +163,7 @@ class VectorizedTrainer:
         """Every seed's current state with its ``action``: in the random phase each seed's
         :meth:`~tqc_rl.train.loop.Trainer.act`; after it, each seed's noise from its own
         generator (after its update batch's draws, its single-seed order), then one
-        :class:`BatchedPolicy` forward."""
+        :class:`~tqc_rl.train.batched_seeds.BatchedPolicy` forward."""
         first = trainers[0]
         if first.acts_at_random:
             return act_each(trainers)
@@ -229,7 +177,7 @@ class VectorizedTrainer:
         self, trainers: Sequence[Trainer], batches: Sequence[list[TensorDictBase]]
     ) -> list[list[TensorDictBase]]:
         """The seeds' updates (one batch each once they learn, none before) as one
-        :class:`~tqc_rl.update.VectorizedUpdater` step; each seed's loss outputs."""
+        :class:`~tqc_rl.train.batched_seeds.VectorizedUpdater` step; each seed's loss outputs."""
         if not batches[0]:
             return [[] for _ in trainers]
         outputs = self.updater.step(torch.stack([batch for (batch,) in batches]))
