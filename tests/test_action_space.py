@@ -8,12 +8,17 @@ import numpy as np
 import pytest
 import torch
 from helpers import assert_checkpoint_refused, transition_batch
-from tensordict import TensorDict
 from torchrl.data import Bounded
 
 from tqc_rl import TQCLoss, make_actor, make_critic
 from tqc_rl.cli import main
-from tqc_rl.envs import UnitActionWrapper, make_env, make_gym_env, scale_unit_action
+from tqc_rl.envs import (
+    UnitActionWrapper,
+    gymnasium_env,
+    make_env,
+    make_gym_env,
+    scale_unit_action,
+)
 from tqc_rl.objectives import EnsembleSACLoss, auto_target_entropy
 from tqc_rl.train.config import apply_overrides
 from tqc_rl.train.loop import Trainer
@@ -104,11 +109,14 @@ def test_gym_wrapper_maps_actions_as_the_training_env_does() -> None:
     env, gym_env = make_env("Humanoid-v5", seed=0), make_gym_env("Humanoid-v5")
     assert isinstance(gym_env, UnitActionWrapper)
     assert np.all(gym_env.action_space.low == -1) and np.all(gym_env.action_space.high == 1)
-    transform = env.transform[-1]
-    actions = torch.rand(64, 17) * 2.2 - 1.1
-    np.testing.assert_array_equal(
-        gym_env.action(actions.numpy()), transform.inv(TensorDict(action=actions))["action"]
-    )
+    bounds = gymnasium_env(env).action_space
+    low, high = torch.as_tensor(bounds.low), torch.as_tensor(bounds.high)
+    state = env.reset()
+    for action in torch.rand(16, 17) * 2.2 - 1.1:  # beyond [-1, 1] too: clamped to the bounds
+        expected = scale_unit_action(action, low, high)
+        np.testing.assert_array_equal(gym_env.action(action.numpy()), expected.numpy())
+        _, state = env.step_and_maybe_reset(state.set("action", action))
+        np.testing.assert_array_equal(gymnasium_env(env).data.ctrl, expected.numpy())
     env.close()
     gym_env.close()
 

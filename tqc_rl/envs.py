@@ -17,9 +17,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import Tensor
-from torchrl.data import Bounded
 from torchrl.envs import (
-    ActionScaling,
     Compose,
     DoubleToFloat,
     GymWrapper,
@@ -53,32 +51,10 @@ def scale_unit_action(action: Tensor, low: Tensor, high: Tensor) -> Tensor:
     return torch.where(action >= 1, high, torch.where(action <= -1, low, scaled))
 
 
-class UnitActionScaling(ActionScaling):
-    """TorchRL's :class:`~torchrl.envs.ActionScaling` to ``[-1, 1]``, saturation-exact.
-
-    The policy-to-env map is :func:`scale_unit_action` (bounds hit exactly), the rest
-    (the ``[-1, 1]`` action spec, the env-to-policy map) is ``ActionScaling``'s.
-
-    Args:
-        spec: the environment's own bounded action spec ``[A]``.
-    """
-
-    def __init__(self, spec: Bounded) -> None:
-        low, high = spec.space.low, spec.space.high
-        # given, not derived on the first step, so that a fresh env loads a saved state_dict
-        super().__init__(loc=(high + low) / 2, scale=(high - low) / 2)
-        self.register_buffer("env_low", spec.space.low.clone())
-        self.register_buffer("env_high", spec.space.high.clone())
-
-    def _inv_apply_transform(self, action: Tensor) -> Tensor:
-        self._ensure_initialized()
-        self._check_dim(action)
-        low, high = self.env_low.to(action.device), self.env_high.to(action.device)
-        return scale_unit_action(action, low, high)
-
-
 class UnitActionWrapper(gymnasium.ActionWrapper):
-    """A Gymnasium env acting in ``[-1, 1]`` (:func:`scale_unit_action`), for raw rollouts."""
+    """A Gymnasium env acting in ``[-1, 1]`` (:func:`scale_unit_action`): the training and
+    evaluation envs' (:func:`make_env`) and the diagnostics' raw rollouts'
+    (:func:`make_gym_env`)."""
 
     def __init__(self, env: gymnasium.Env) -> None:
         super().__init__(env)
@@ -121,26 +97,24 @@ def make_env(
     by ``wrapper`` when given) acting in ``[-1, 1]``, with float32 observations, episode
     reward and step count.
 
-    The action spec is ``[-1, 1]``; :class:`UnitActionScaling` maps actions to the
-    environment's bounds. ``terminated`` and ``truncated`` (Gymnasium's time limit) stay
-    separate entries; only ``terminated`` stops bootstrapping in the losses. Raises
-    ``ValueError`` for an id that Gymnasium does not know or an environment whose actions
-    are not a continuous box.
+    The action spec is ``[-1, 1]``; :class:`UnitActionWrapper`, on the Gymnasium env, maps
+    actions to the environment's bounds (a TorchRL ``ActionScaling`` transform costs about
+    0.1 ms more per step: docs/performance.md). ``terminated`` and ``truncated``
+    (Gymnasium's time limit) stay separate entries; only ``terminated`` stops bootstrapping
+    in the losses. Raises ``ValueError`` for an id that Gymnasium does not know or an
+    environment whose actions are not a continuous box.
     """
     _check_env_id(env_id)
     gym_env = gymnasium.make(env_id, **gym_kwargs)
-    env = TransformedEnv(
-        GymWrapper(gym_env if wrapper is None else wrapper(gym_env)),
-        Compose(DoubleToFloat(), StepCounter(), RewardSum()),
-    )
-    action_spec = env.action_spec
-    if not isinstance(action_spec, Bounded) or not action_spec.dtype.is_floating_point:
-        env.close()
+    space = gym_env.action_space
+    if not isinstance(space, gymnasium.spaces.Box) or not np.issubdtype(space.dtype, np.floating):
+        gym_env.close()
         raise ValueError(
-            f"env.id: {env_id!r} has a {type(action_spec).__name__} action space; TQC needs a "
+            f"env.id: {env_id!r} has a {type(space).__name__} action space; TQC needs a "
             "continuous (Box) action space"
         )
-    env.append_transform(UnitActionScaling(action_spec))
+    gym_env = UnitActionWrapper(gym_env if wrapper is None else wrapper(gym_env))
+    env = TransformedEnv(GymWrapper(gym_env), Compose(DoubleToFloat(), StepCounter(), RewardSum()))
     env.set_seed(seed)
     return env
 

@@ -57,6 +57,7 @@ class UniformReplayBuffer:
         self.data: TensorDictBase | None = None  # [capacity], built at the first write
         self.write_count = 0
         self._keys: tuple[NestedKey, ...] = ()
+        self._columns: tuple[Tensor, ...] = ()  # data's leaves, in the order of _keys
 
     def __len__(self) -> int:
         """The number of transitions stored (at most ``capacity``)."""
@@ -89,11 +90,11 @@ class UniformReplayBuffer:
         """Write ``data`` at ``slots`` (an int for one transition, else ``[n]``)."""
         if self.data is None:
             self._allocate(data if isinstance(slots, Tensor) else data.unsqueeze(0))
-        data = data.to(self.device)
         values = [data[key] for key in self._keys]  # a missing key raises before a write
-        index = torch.as_tensor(slots, device=self.device)
-        for key, value in zip(self._keys, values):
-            self.data.get(key)[index] = value
+        if isinstance(slots, Tensor):
+            slots = slots.to(self.device)
+        for column, value in zip(self._columns, values, strict=True):
+            column[slots] = value  # copies across devices (CPU transitions, CUDA storage)
 
     def _allocate(self, example: TensorDictBase) -> None:
         """The ``[capacity]`` storage, zeros, with ``example``'s (``[n]``) entries."""
@@ -106,6 +107,7 @@ class UniformReplayBuffer:
             device=self.device,
         )  # fmt: skip
         self._keys = tuple(self.data.keys(include_nested=True, leaves_only=True))
+        self._columns = tuple(self.data.get(key) for key in self._keys)
 
     def sample_index(self) -> Tensor:
         """The slots ``[batch_size]`` of the next batch, uniform among the stored ones."""
