@@ -213,18 +213,17 @@ class _ReLUFromOutput(torch.autograd.Function):
     ``test_compiled_relu_from_output_equals_torch_relu``).
     """
 
+    # elementwise forward and backward: torch.func generates the rule under torch.vmap
+    # (TorchRL's losses vmap critics over stacked parameters; VectorizedUpdater vmaps over
+    # seeds). A hand-written vmap staticmethod is not traceable by torch.compile in 2.16.
+    generate_vmap_rule = True
+
     @staticmethod
     def forward(x: Tensor) -> Tensor:
         if torch.compiler.is_compiling():
             out = x.clamp_min(0).detach()
             return out + (x - x.detach()) * out.sign()
         return x.clamp_min(0)
-
-    @staticmethod
-    def vmap(info, in_dims: tuple[int | None], x: Tensor) -> tuple[Tensor, int | None]:
-        # elementwise: the batched tensor goes through as it is (TorchRL's losses vmap
-        # critics over stacked parameters; VectorizedUpdater vmaps over seeds)
-        return _ReLUFromOutput.apply(x), in_dims[0]
 
     @staticmethod
     def setup_context(ctx, inputs: tuple[Tensor], output: Tensor) -> None:

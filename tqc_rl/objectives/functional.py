@@ -84,12 +84,9 @@ class _QuantileHuberMean(torch.autograd.Function):
     (``test_hand_written_backward_equals_autograd_of_the_plain_loss`` and the tests after it).
     """
 
-    @staticmethod
-    def vmap(info, in_dims: tuple, quantiles: Tensor, targets: Tensor, kappa: float):
-        # the forward takes any leading batch shape: move the vmapped dimension in front
-        quantiles = _batched_in_front(quantiles, in_dims[0], info.batch_size)
-        targets = _batched_in_front(targets, in_dims[1], info.batch_size)
-        return _QuantileHuberMean.apply(quantiles, targets, kappa), (0, 0)
+    # torch.func generates the rule under torch.vmap from the forward and backward (a
+    # hand-written vmap staticmethod is not traceable by torch.compile in torch 2.16)
+    generate_vmap_rule = True
 
     @staticmethod
     def forward(quantiles: Tensor, targets: Tensor, kappa: float) -> tuple[Tensor, Tensor]:
@@ -119,13 +116,6 @@ class _QuantileHuberMean(torch.autograd.Function):
     def backward(ctx, grad: Tensor, _: Tensor) -> tuple[Tensor, None, None]:
         (mean_slope,) = ctx.saved_tensors  # [..., N, M]: d per_element / d quantiles, negated
         return mean_slope * grad[..., None, None].neg(), None, None
-
-
-def _batched_in_front(tensor: Tensor, dim: int | None, size: int) -> Tensor:
-    """``tensor`` with its vmapped dimension ``dim`` first (expanded to ``size`` if none)."""
-    if dim is None:
-        return tensor.expand(size, *tensor.shape)
-    return tensor.movedim(dim, 0)
 
 
 def _check_drop(n_atoms: int, drop_per_net: int) -> None:
